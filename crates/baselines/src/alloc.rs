@@ -1,0 +1,77 @@
+//! Task allocators: which POI a robot visits next.
+
+use hsam_sim::Env;
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+
+/// ChaCha stream of controller randomness (the env uses stream 0).
+pub const STREAM_CONTROLLER: u64 = 1;
+
+/// An allocation rule; each robot needing a decision gets `Some(poi)` or
+/// `None` (nothing left for it).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Allocator {
+    /// Random balanced allocation (the paper's RTA): POIs shuffled with the
+    /// controller seed and dealt round-robin, robot i visits its share in the
+    /// dealt order; a robot whose share is done idles.
+    Rta { queues: Vec<Vec<usize>> },
+    /// Nearest unclaimed POI: robots needing a decision choose in index order,
+    /// each the nearest unvisited POI not currently targeted by another robot
+    /// (ties: lower POI index); with every remaining POI claimed, it idles.
+    Greedy,
+}
+
+impl Allocator {
+    pub fn rta() -> Self {
+        Self::Rta { queues: Vec::new() }
+    }
+
+    pub fn reset(&mut self, env: &Env, seed: u64) {
+        if let Self::Rta { queues } = self {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream(STREAM_CONTROLLER);
+            let mut order: Vec<usize> = (0..env.pois().len()).collect();
+            order.shuffle(&mut rng);
+            let n = env.robots().len();
+            *queues = vec![Vec::new(); n];
+            for (k, poi) in order.into_iter().enumerate() {
+                queues[k % n].push(poi);
+            }
+            // Visit in dealt order: pop from the back.
+            for q in queues.iter_mut() {
+                q.reverse();
+            }
+        }
+    }
+
+    /// Writes a target for every robot that needs a decision.
+    pub fn assign(&mut self, env: &Env, targets: &mut [Option<usize>]) {
+        match self {
+            Self::Rta { queues } => {
+                for i in env.needs_decision() {
+                    let q = &mut queues[i];
+                    while q.last().is_some_and(|&p| env.pois()[p].visited_by.is_some()) {
+                        q.pop();
+                    }
+                    targets[i] = q.last().copied();
+                }
+            }
+            Self::Greedy => {
+                let deciding: Vec<usize> = env.needs_decision().collect();
+                for i in deciding {
+                    let me = env.robots()[i].position;
+                    let claimed = |p: usize, targets: &[Option<usize>]| {
+                        env.robots().iter().enumerate().any(|(j, r)| j != i && (r.target == Some(p) || targets[j] == Some(p)))
+                    };
+                    let best = env
+                        .unvisited()
+                        .filter(|&p| !claimed(p, targets))
+                        .map(|p| (me.distance(env.pois()[p].position), p))
+                        .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                    targets[i] = best.map(|b| b.1);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,79 @@
+//! Everything that touches the file system: experiment files and atomic
+//! writes.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use hsam_baselines::BaselineConfig;
+use hsam_sim::{Env, SimConfig};
+use serde::{Deserialize, Serialize};
+
+/// The shipped paper configurations, embedded so that the defaults work from
+/// any directory (identical to the files under `configs/`).
+pub const SHIPPED: [(&str, &str); 3] = [
+    ("configs/3r5h10p.toml", include_str!("../../../configs/3r5h10p.toml")),
+    ("configs/5r5h10p.toml", include_str!("../../../configs/5r5h10p.toml")),
+    ("configs/5r10h20p.toml", include_str!("../../../configs/5r10h20p.toml")),
+];
+
+/// One experiment file: the scenario (`[sim]`) and the classical planners'
+/// parameters (`[baselines]`, optional).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Experiment {
+    pub sim: SimConfig,
+    #[serde(default)]
+    pub baselines: BaselineConfig,
+}
+
+impl Experiment {
+    /// Parses and validates `text` read from `origin`; every error names the
+    /// file and the field. Also generates one scenario, so that infeasible
+    /// placements are reported here rather than mid-evaluation.
+    pub fn parse(text: &str, origin: &str) -> Result<Self> {
+        let exp: Experiment = toml::from_str(text).map_err(|e| anyhow::anyhow!("{origin}: {}", e.to_string().trim_end()))?;
+        exp.sim.validate().map_err(|e| anyhow::anyhow!("{origin}: sim.{e}"))?;
+        Env::new(exp.sim.clone(), 0).map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
+        Ok(exp)
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config file {}", path.display()))?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// The given files, or the three shipped paper configurations.
+    pub fn load_all(paths: &[PathBuf]) -> Result<Vec<Self>> {
+        if paths.is_empty() {
+            SHIPPED.iter().map(|(name, text)| Self::parse(text, name)).collect()
+        } else {
+            let exps = paths.iter().map(|p| Self::load(p)).collect::<Result<Vec<_>>>()?;
+            for (i, a) in exps.iter().enumerate() {
+                if let Some(b) = exps[..i].iter().find(|b| b.sim.name == a.sim.name) {
+                    bail!("{}: config name {:?} is used twice (names key the report rows)", paths[i].display(), b.sim.name);
+                }
+            }
+            Ok(exps)
+        }
+    }
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same
+/// directory, then a rename, so no half-written file is ever left.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create directory {}", dir.display()))?;
+    let name = path.file_name().with_context(|| format!("{} is not a file path", path.display()))?;
+    let tmp = dir.join(format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id()));
+    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))?;
+    Ok(())
+}
+
+/// Peak resident memory of this process (MiB), from /proc on Linux.
+pub fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}

@@ -1,0 +1,228 @@
+//! `hsam`: the command line of hyper-samarl. The only crate that reads files
+//! and parses flags; everything else is library code.
+
+mod bench;
+mod files;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use hsam_baselines::Method;
+use hsam_eval::{Split, Summary, report, scenario_seed, scenario_seeds};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use files::{Experiment, peak_rss_mib, write_atomic};
+
+#[derive(Parser)]
+#[command(name = "hsam", version, about = "Multi-robot task allocation and social navigation: simulator, baselines, evaluation")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Evaluate methods on test scenarios and print the paper's Table I.
+    Eval(EvalArgs),
+    /// Animate one episode (GIF) and draw its whole trajectory (SVG).
+    Render(RenderArgs),
+    /// Benchmarks (see BENCHMARKS.md).
+    Bench(BenchArgs),
+    /// Parse and validate config files; print the resolved values.
+    CheckConfig(CheckArgs),
+}
+
+fn episode_count(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("expected an episode count of at least 1, got 0".to_string()),
+        Ok(n) => Ok(n),
+        Err(_) => Err(format!("expected a positive whole number of episodes, got {s:?}")),
+    }
+}
+
+fn thread_count(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("expected at least 1 thread, got 0".to_string()),
+        Ok(n) => Ok(n),
+        Err(_) => Err(format!("expected a positive whole number of threads, got {s:?}")),
+    }
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// Experiment file (repeatable); default: the three shipped paper configs.
+    #[arg(long = "config", value_name = "FILE")]
+    configs: Vec<PathBuf>,
+    /// Method (repeatable): rta-orca, rta-astar, greedy-orca, greedy-astar; default: all.
+    #[arg(long = "method", value_name = "METHOD")]
+    methods: Vec<Method>,
+    /// Test episodes per method and config (the paper uses 500).
+    #[arg(long, default_value = "50", value_parser = episode_count)]
+    episodes: usize,
+    /// Base seed of the test scenarios (test seeds never overlap training seeds).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Worker threads (default: all cores); results do not depend on it.
+    #[arg(long, value_parser = thread_count)]
+    threads: Option<usize>,
+    /// Write report.md, results.csv, results.json and episodes.csv here.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    /// Experiment file; default: the shipped 3r5h10p.
+    #[arg(long = "config", value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Method to play.
+    #[arg(long, default_value = "greedy-orca")]
+    method: Method,
+    /// Base seed of the test scenarios (as in `hsam eval`).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Which test episode of that base seed (0 = the first one `eval` plays).
+    #[arg(long, default_value_t = 0)]
+    index: u64,
+    /// Output GIF; the SVG is written beside it with the extension .svg.
+    #[arg(long, default_value = "out/episode.gif")]
+    out: PathBuf,
+    /// Image side in pixels.
+    #[arg(long, default_value_t = 480)]
+    size: u32,
+    /// Draw every N-th step.
+    #[arg(long, default_value_t = 2)]
+    stride: usize,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    #[command(subcommand)]
+    what: BenchWhat,
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Env-steps per second on one core (rta-orca), with and without observations.
+    Sim(bench::SimBenchArgs),
+}
+
+#[derive(Args)]
+struct CheckArgs {
+    /// Experiment files to check.
+    #[arg(required = true, value_name = "FILE")]
+    files: Vec<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Eval(a) => eval(a),
+        Command::Render(a) => render(a),
+        Command::Bench(a) => match a.what {
+            BenchWhat::Sim(s) => bench::sim(s),
+        },
+        Command::CheckConfig(a) => check_config(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn eval(a: EvalArgs) -> Result<()> {
+    let exps = Experiment::load_all(&a.configs)?;
+    let methods = if a.methods.is_empty() { Method::ALL.to_vec() } else { dedup(a.methods) };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build().context("cannot start worker threads")?;
+    let seeds = scenario_seeds(Split::Test, a.seed, a.episodes);
+    let total = (exps.len() * methods.len() * a.episodes) as u64;
+    let bar = if a.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>22} [{bar:30}] {pos}/{len} episodes, {per_sec}, eta {eta}")
+            .map_err(|e| anyhow::anyhow!("progress bar template: {e}"))?
+            .progress_chars("=> "),
+    );
+    let mut summaries = Vec::new();
+    let mut rows = Vec::new();
+    for exp in &exps {
+        for &m in &methods {
+            bar.set_prefix(format!("{} {}", m.name(), exp.sim.name));
+            let eps = pool.install(|| hsam_eval::evaluate(&exp.sim, || m.build(&exp.baselines), &seeds, &|| bar.inc(1)))?;
+            summaries.push(Summary::of(m.name(), &exp.sim.name, &eps));
+            rows.extend(eps.into_iter().map(|e| (m.name().to_string(), exp.sim.name.clone(), e)));
+        }
+    }
+    bar.finish_and_clear();
+    let label = |name: &str| name.parse::<Method>().map_or_else(|_| name.to_string(), |m| m.label().to_string());
+    let md = report::markdown(&summaries, &label);
+    println!("{md}");
+    if let Some(dir) = &a.out {
+        let header = format!(
+            "# hsam eval\n\nCommand: `hsam eval {}`\n\n",
+            std::env::args().skip(2).collect::<Vec<_>>().join(" ")
+        );
+        write_atomic(&dir.join("report.md"), format!("{header}{md}").as_bytes())?;
+        write_atomic(&dir.join("results.csv"), report::summary_csv(&summaries)?.as_bytes())?;
+        write_atomic(&dir.join("results.json"), report::summary_json(&summaries)?.as_bytes())?;
+        write_atomic(&dir.join("episodes.csv"), report::episodes_csv(&rows)?.as_bytes())?;
+        eprintln!("wrote {}/{{report.md, results.csv, results.json, episodes.csv}}", dir.display());
+    }
+    if let Some(mib) = peak_rss_mib() {
+        eprintln!("peak memory: {mib:.1} MiB");
+    }
+    Ok(())
+}
+
+fn dedup(mut v: Vec<Method>) -> Vec<Method> {
+    let mut seen = Vec::new();
+    v.retain(|m| {
+        let new = !seen.contains(m);
+        seen.push(*m);
+        new
+    });
+    v
+}
+
+fn render(a: RenderArgs) -> Result<()> {
+    let exp = match &a.config {
+        Some(p) => Experiment::load(p)?,
+        None => Experiment::parse(files::SHIPPED[0].1, files::SHIPPED[0].0)?,
+    };
+    let seed = scenario_seed(Split::Test, a.seed, a.index);
+    let mut ctrl = a.method.build(&exp.baselines);
+    let (m, traj) = hsam_eval::record_episode(&exp.sim, &mut ctrl, seed)?;
+    let opts = hsam_render::RenderOptions { size: a.size, stride: a.stride, ..Default::default() };
+    let gif = hsam_render::gif(&traj, &opts).with_context(|| format!("rendering {}", a.out.display()))?;
+    write_atomic(&a.out, &gif)?;
+    let svg_path = a.out.with_extension("svg");
+    write_atomic(&svg_path, hsam_render::svg(&traj).as_bytes())?;
+    println!(
+        "{} on {} (scenario seed {seed}): {:?}, AS {:.0}, SS {:.1}, {:.1} s; wrote {} and {}",
+        a.method,
+        exp.sim.name,
+        m.outcome,
+        m.allocation_score,
+        m.social_score,
+        m.time,
+        a.out.display(),
+        svg_path.display()
+    );
+    Ok(())
+}
+
+fn check_config(a: CheckArgs) -> Result<()> {
+    for path in &a.files {
+        let exp = Experiment::load(path)?;
+        let text = toml::to_string(&exp).with_context(|| format!("{}: cannot print the resolved config", path.display()))?;
+        println!("# {}: ok (resolved values)\n{text}", path.display());
+    }
+    Ok(())
+}

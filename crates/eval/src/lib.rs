@@ -1,0 +1,149 @@
+//! Evaluation harness: the one step loop ([`run_episode`]) that plays any
+//! [`Controller`], parallel evaluation over fixed test seeds, metrics, and
+//! report tables (Markdown, CSV, JSON as strings; the CLI writes files).
+
+pub mod metrics;
+pub mod report;
+
+use hsam_sim::{Action, Controller, ControllerError, DVec2, Env, SimConfig, SimError, StepOutcome};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+pub use metrics::{EpisodeMetrics, MetricsFold, Outcome, Stat, Summary};
+
+/// Which family of scenario seeds: the three never overlap.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Split {
+    Train,
+    Validation,
+    Test,
+}
+
+impl Split {
+    fn domain(self) -> u64 {
+        match self {
+            Split::Train => 0x7472_6169_6e00_0000,
+            Split::Validation => 0x7661_6c69_6400_0000,
+            Split::Test => 0x7465_7374_0000_0000,
+        }
+    }
+}
+
+/// The scenario seed of episode `index` of `split` under base seed `base`
+/// (SplitMix64 of a domain-separated counter).
+pub fn scenario_seed(split: Split, base: u64, index: u64) -> u64 {
+    let mut z = split.domain() ^ base.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Seeds of `n` episodes.
+pub fn scenario_seeds(split: Split, base: u64, n: usize) -> Vec<u64> {
+    (0..n as u64).map(|i| scenario_seed(split, base, i)).collect()
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error("episode with seed {seed}: {source}")]
+    Sim { seed: u64, source: SimError },
+    #[error("episode with seed {seed}: controller failed: {source}")]
+    Controller { seed: u64, source: ControllerError },
+}
+
+/// One frame of a recorded episode (for rendering).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryFrame {
+    pub time: f64,
+    pub robots: Vec<DVec2>,
+    pub targets: Vec<Option<usize>>,
+    pub humans: Vec<DVec2>,
+    pub visited: Vec<bool>,
+    /// Per robot: in discomfort (or collision) during the step leading here.
+    pub discomfort: Vec<bool>,
+}
+
+/// A recorded episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Trajectory {
+    pub config: SimConfig,
+    pub seed: u64,
+    pub pois: Vec<DVec2>,
+    pub frames: Vec<TrajectoryFrame>,
+}
+
+impl Trajectory {
+    fn new(env: &Env) -> Self {
+        Self { config: env.config().clone(), seed: env.seed(), pois: env.pois().iter().map(|p| p.position).collect(), frames: Vec::new() }
+    }
+
+    fn push(&mut self, env: &Env, step: Option<&StepOutcome>) {
+        let dd = env.config().reward.discomfort_dist;
+        self.frames.push(TrajectoryFrame {
+            time: env.time(),
+            robots: env.robots().iter().map(|r| r.position).collect(),
+            targets: env.robots().iter().map(|r| r.target).collect(),
+            humans: env.humans().iter().map(|h| h.position).collect(),
+            visited: env.pois().iter().map(|p| p.visited_by.is_some()).collect(),
+            discomfort: step.map_or_else(|| vec![false; env.robots().len()], |s| s.min_human_distance.iter().map(|&d| d <= dd).collect()),
+        });
+    }
+}
+
+/// Plays one episode of `env` (already reset to `seed`) with `ctrl` until it
+/// terminates or is truncated. The only step loop of the project.
+pub fn run_episode(
+    env: &mut Env,
+    ctrl: &mut dyn Controller,
+    seed: u64,
+    mut record: Option<&mut Trajectory>,
+) -> Result<EpisodeMetrics, EvalError> {
+    ctrl.reset(env, seed).map_err(|source| EvalError::Controller { seed, source })?;
+    let n = env.robots().len();
+    let mut fold = MetricsFold::new(env);
+    let mut action = Action::zeros(n);
+    let mut step = StepOutcome::default();
+    if let Some(t) = record.as_deref_mut() {
+        t.push(env, None);
+    }
+    while !env.is_done() {
+        action.clear(n);
+        ctrl.act(env, &mut action).map_err(|source| EvalError::Controller { seed, source })?;
+        env.step_into(&action, &mut step).map_err(|source| EvalError::Sim { seed, source })?;
+        fold.observe(env, &step);
+        if let Some(t) = record.as_deref_mut() {
+            t.push(env, Some(&step));
+        }
+    }
+    Ok(fold.finish(env, seed))
+}
+
+/// Plays and records one episode.
+pub fn record_episode(cfg: &SimConfig, ctrl: &mut dyn Controller, seed: u64) -> Result<(EpisodeMetrics, Trajectory), EvalError> {
+    let mut env = Env::new(cfg.clone(), seed).map_err(|source| EvalError::Sim { seed, source })?;
+    let mut traj = Trajectory::new(&env);
+    let m = run_episode(&mut env, ctrl, seed, Some(&mut traj))?;
+    Ok((m, traj))
+}
+
+/// Evaluates a controller family on `seeds`, in parallel over the current
+/// rayon pool. Each episode gets a fresh controller from `make` and a fresh
+/// env, so results are independent of the thread count and of the order in
+/// which episodes run; they are returned in seed order. `tick` is called
+/// once per finished episode (progress bars).
+pub fn evaluate<C, M>(cfg: &SimConfig, make: M, seeds: &[u64], tick: &(dyn Fn() + Sync)) -> Result<Vec<EpisodeMetrics>, EvalError>
+where
+    C: Controller,
+    M: Fn() -> C + Sync,
+{
+    seeds
+        .par_iter()
+        .map(|&seed| {
+            let mut env = Env::new(cfg.clone(), seed).map_err(|source| EvalError::Sim { seed, source })?;
+            let mut ctrl = make();
+            let m = run_episode(&mut env, &mut ctrl, seed, None);
+            tick();
+            m
+        })
+        .collect()
+}
