@@ -466,7 +466,14 @@ fn linear_program1(
         }
     } else {
         let t = line.direction.dot(opt_velocity - line.point);
-        line.point + t.clamp(t_left, t_right) * line.direction
+        let t = if t < t_left {
+            t_left
+        } else if t > t_right {
+            t_right
+        } else {
+            t
+        };
+        line.point + t * line.direction
     };
     true
 }
