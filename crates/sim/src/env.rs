@@ -84,6 +84,16 @@ pub struct StepOutcome {
     pub min_human_distance: Vec<f64>,
 }
 
+/// A hand-made initial state (tests, demonstrations): replaces the random
+/// placement; pedestrian behaviour afterwards still draws from the seed.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Scenario {
+    pub robots: Vec<DVec2>,
+    /// (position, goal, preferred speed) per pedestrian.
+    pub humans: Vec<(DVec2, DVec2, f64)>,
+    pub pois: Vec<DVec2>,
+}
+
 /// Errors of the simulator: infeasible scenario, invalid action.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum SimError {
@@ -154,6 +164,40 @@ impl Env {
             cfg,
         };
         env.reset(seed)?;
+        Ok(env)
+    }
+
+    /// An env that starts from `scenario` instead of a random placement; the
+    /// entity counts must match the config.
+    pub fn from_scenario(cfg: SimConfig, scenario: &Scenario, seed: u64) -> Result<Self, SimError> {
+        let mut env = Self::new(cfg, seed)?;
+        let c = &env.cfg;
+        if scenario.robots.len() != c.robots.count || scenario.humans.len() != c.humans.count || scenario.pois.len() != c.pois.count {
+            return Err(SimError::Placement {
+                what: format!(
+                    "the scenario's {} robots, {} pedestrians and {} POIs (config: {}, {}, {})",
+                    scenario.robots.len(),
+                    scenario.humans.len(),
+                    scenario.pois.len(),
+                    c.robots.count,
+                    c.humans.count,
+                    c.pois.count
+                ),
+                tries: 0,
+                seed,
+            });
+        }
+        env.robot_starts.clone_from(&scenario.robots);
+        env.robots = scenario
+            .robots
+            .iter()
+            .map(|&p| Robot { position: p, velocity: DVec2::ZERO, target: None, needs_decision: true, path_length: 0.0 })
+            .collect();
+        env.humans = scenario.humans.iter().map(|&(p, g, v)| Human { position: p, velocity: DVec2::ZERO, goal: g, v_pref: v }).collect();
+        env.pois = scenario.pois.iter().map(|&p| Poi { position: p, visited_by: None }).collect();
+        env.history.clear();
+        let frame = env.frame();
+        env.history.push_back(frame);
         Ok(env)
     }
 

@@ -1,0 +1,113 @@
+//! One test per reward case, on hand-made scenarios stepped through the env.
+
+use hsam_sim::{Action, DVec2, Env, Event, Scenario, SimConfig};
+
+fn config(robots: usize, humans: usize, pois: usize, time_limit: f64) -> SimConfig {
+    let text = format!(
+        r#"
+        name = "hand"
+        time_limit = {time_limit}
+        robots = {{ count = {robots} }}
+        humans = {{ count = {humans}, goal_change_prob = 0.0, speed_min = 1.0, speed_max = 1.0 }}
+        pois = {{ count = {pois} }}
+        "#
+    );
+    toml::from_str(&text).unwrap()
+}
+
+fn scenario(robots: &[(f64, f64)], humans: &[((f64, f64), (f64, f64))], pois: &[(f64, f64)]) -> Scenario {
+    let v = |p: &(f64, f64)| DVec2::new(p.0, p.1);
+    Scenario {
+        robots: robots.iter().map(v).collect(),
+        humans: humans.iter().map(|(p, g)| (v(p), v(g), 1.0)).collect(),
+        pois: pois.iter().map(v).collect(),
+    }
+}
+
+/// Steps with constant velocities; a deciding robot takes its POI from
+/// `targets`, or the first unvisited one once that is visited.
+fn run(env: &mut Env, velocities: &[DVec2], targets: &[usize]) -> Vec<hsam_sim::StepOutcome> {
+    let mut outs = Vec::new();
+    while !env.is_done() {
+        let mut a = Action::zeros(velocities.len());
+        for i in env.needs_decision().collect::<Vec<_>>() {
+            a.targets[i] = Some(targets[i]).filter(|&t| env.pois()[t].visited_by.is_none()).or(env.unvisited().next());
+        }
+        a.velocities.copy_from_slice(velocities);
+        outs.push(env.step(&a).unwrap());
+    }
+    outs
+}
+
+#[test]
+fn progress_minus_time_penalty_then_poi_reached_then_all_visited() {
+    let cfg = config(1, 0, 2, 100.0);
+    let mut env = Env::from_scenario(cfg, &scenario(&[(0.0, -10.0)], &[], &[(0.0, -9.0), (0.0, 10.0)]), 0).unwrap();
+    let outs = run(&mut env, &[DVec2::new(0.0, 1.0)], &[0]);
+    // Step 1: 0.25 m of progress, t = 0.25 s.
+    assert!((outs[0].rewards[0] - (0.5 * 0.25 - 0.001 * 0.25)).abs() < 1e-12);
+    // At y = -9.25 the robot is within 0.3 m of the first POI: +25, then a new decision.
+    assert_eq!(outs[2].rewards[0], 25.0);
+    assert!(outs[2].events.contains(&Event::PoiVisited { robot: 0, poi: 0 }));
+    assert!(!outs[2].terminated);
+    // The run continues to the second POI (the robot keeps heading +y), +100 at the end.
+    let last = outs.last().unwrap();
+    assert_eq!(last.rewards[0], 100.0);
+    assert!(last.terminated && !last.truncated);
+    assert!(last.events.contains(&Event::AllVisited));
+}
+
+#[test]
+fn collision_between_robots() {
+    let cfg = config(2, 0, 2, 100.0);
+    let mut env = Env::from_scenario(cfg, &scenario(&[(-1.0, 0.0), (1.0, 0.0)], &[], &[(10.0, 10.0), (-10.0, 10.0)]), 0).unwrap();
+    let outs = run(&mut env, &[DVec2::new(1.0, 0.0), DVec2::new(-1.0, 0.0)], &[0, 1]);
+    let last = outs.last().unwrap();
+    assert_eq!(last.rewards, vec![-100.0, -100.0]);
+    assert!(last.terminated && !last.truncated);
+    // Surfaces touch when centres are 0.6 m apart: after 0.7 m each, step 3.
+    assert_eq!(outs.len(), 3);
+}
+
+#[test]
+fn collision_with_pedestrian_found_by_the_swept_check() {
+    // A pedestrian and the robot cross through each other within one step:
+    // at the end of the step they are apart, the swept check still sees it.
+    let mut cfg = config(1, 1, 1, 100.0);
+    cfg.time_step = 1.0;
+    let mut env = Env::from_scenario(cfg, &scenario(&[(-0.5, 0.0)], &[((0.7, 0.0), (-100.0, 0.0))], &[(20.0, 20.0)]), 0).unwrap();
+    let outs = run(&mut env, &[DVec2::new(1.0, 0.0)], &[0]);
+    assert_eq!(outs.len(), 1);
+    assert!(matches!(outs[0].events[0], Event::Collision { robot: 0, with: hsam_sim::Collider::Human(0) }));
+    assert!(env.robots()[0].position.distance(env.humans()[0].position) > 0.6, "end states alone show no collision");
+    assert_eq!(outs[0].rewards[0], -100.0);
+}
+
+#[test]
+fn timeout_with_pois_left() {
+    let cfg = config(2, 0, 2, 1.0);
+    let mut env = Env::from_scenario(cfg, &scenario(&[(-1.0, 0.0), (1.0, 0.0)], &[], &[(10.0, 10.0), (-10.0, 10.0)]), 0).unwrap();
+    let outs = run(&mut env, &[DVec2::ZERO, DVec2::ZERO], &[0, 1]);
+    assert_eq!(outs.len(), 4);
+    let last = outs.last().unwrap();
+    assert_eq!(last.rewards, vec![-100.0, -100.0]);
+    assert!(last.truncated && !last.terminated);
+    // Before the limit: no progress, only the time penalty.
+    assert!((outs[0].rewards[0] + 0.001 * 0.25).abs() < 1e-12);
+}
+
+#[test]
+fn discomfort_inverse_distance_and_floor() {
+    // A pedestrian walks +x at 1 m/s; the robot drives beside it at the same
+    // speed, 0.95 m (surface 0.35 m) or 0.65 m (surface 0.05 m) away.
+    for (offset, expected) in [(0.95, -1.0 / 0.35), (0.65, -5.0)] {
+        let cfg = config(1, 1, 1, 2.0);
+        let mut env = Env::from_scenario(cfg, &scenario(&[(0.0, offset)], &[((0.0, 0.0), (100.0, 0.0))], &[(30.0, 30.0)]), 0).unwrap();
+        let outs = run(&mut env, &[DVec2::new(1.0, 0.0)], &[0]);
+        for o in &outs[..outs.len() - 1] {
+            assert!((o.min_human_distance[0] - (offset - 0.6)).abs() < 1e-9);
+            assert!((o.rewards[0] - expected).abs() < 1e-9, "offset {offset}: {}", o.rewards[0]);
+            assert!(matches!(o.events[0], Event::Discomfort { robot: 0, human: 0, .. }));
+        }
+    }
+}
