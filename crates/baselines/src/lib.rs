@@ -64,7 +64,7 @@ impl Method {
             Method::RtaOrca | Method::GreedyOrca => Planner::Orca(OrcaPlanner::new(cfg.orca.clone())),
             Method::RtaAstar | Method::GreedyAstar => Planner::Astar(AstarPlanner::new(cfg.astar.clone())),
         };
-        Classical { allocator, planner, velocities: Vec::new() }
+        Classical { allocator, planner }
     }
 }
 
@@ -97,7 +97,6 @@ pub enum Planner {
 pub struct Classical {
     pub allocator: Allocator,
     pub planner: Planner,
-    velocities: Vec<hsam_sim::DVec2>,
 }
 
 impl Controller for Classical {
@@ -111,13 +110,10 @@ impl Controller for Classical {
 
     fn act(&mut self, env: &Env, action: &mut Action) -> Result<(), ControllerError> {
         self.allocator.assign(env, &mut action.targets);
-        self.velocities.clear();
-        self.velocities.resize(env.robots().len(), hsam_sim::DVec2::ZERO);
         match &mut self.planner {
-            Planner::Orca(p) => p.plan(env, &action.targets, &mut self.velocities),
-            Planner::Astar(p) => p.plan(env, &action.targets, &mut self.velocities),
+            Planner::Orca(p) => p.plan(env, &action.targets, &mut action.velocities),
+            Planner::Astar(p) => p.plan(env, &action.targets, &mut action.velocities),
         }
-        action.velocities.copy_from_slice(&self.velocities);
         Ok(())
     }
 }

@@ -67,7 +67,12 @@ fn d_replan() -> u32 {
 
 impl Default for OrcaPlannerConfig {
     fn default() -> Self {
-        Self { time_horizon: d_time_horizon(), time_horizon_obst: d_time_horizon(), safety_space: d_safety_space(), human_responsibility: d_half() }
+        Self {
+            time_horizon: d_time_horizon(),
+            time_horizon_obst: d_time_horizon(),
+            safety_space: d_safety_space(),
+            human_responsibility: d_half(),
+        }
     }
 }
 
@@ -106,9 +111,11 @@ impl OrcaPlanner {
         let humans = env.humans();
         let n_h = humans.len();
         let radius = sc.robots.radius + self.cfg.safety_space;
-        let params = OrcaParams { time_step: sc.time_step, time_horizon: self.cfg.time_horizon, time_horizon_obst: self.cfg.time_horizon_obst };
+        let params =
+            OrcaParams { time_step: sc.time_step, time_horizon: self.cfg.time_horizon, time_horizon_obst: self.cfg.time_horizon_obst };
         for (i, r) in robots.iter().enumerate() {
-            let pref = targets[i].or(r.target).map_or(DVec2::ZERO, |t| toward(r.position, env.pois()[t].position, sc.robots.v_pref, sc.time_step));
+            let pref =
+                targets[i].or(r.target).map_or(DVec2::ZERO, |t| toward(r.position, env.pois()[t].position, sc.robots.v_pref, sc.time_step));
             let cands = humans
                 .iter()
                 .enumerate()
@@ -119,7 +126,12 @@ impl OrcaPlanner {
             for &(_, j) in &self.idx {
                 self.neighbors.push(if j < n_h {
                     let h = &humans[j];
-                    OrcaNeighbor { position: h.position, velocity: h.velocity, radius: sc.humans.radius, responsibility: self.cfg.human_responsibility }
+                    OrcaNeighbor {
+                        position: h.position,
+                        velocity: h.velocity,
+                        radius: sc.humans.radius,
+                        responsibility: self.cfg.human_responsibility,
+                    }
                 } else {
                     let o = &robots[j - n_h];
                     OrcaNeighbor { position: o.position, velocity: o.velocity, radius, responsibility: 0.5 }

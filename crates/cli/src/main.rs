@@ -165,10 +165,7 @@ fn eval(a: EvalArgs) -> Result<()> {
     let md = report::markdown(&summaries, &label);
     println!("{md}");
     if let Some(dir) = &a.out {
-        let header = format!(
-            "# hsam eval\n\nCommand: `hsam eval {}`\n\n",
-            std::env::args().skip(2).collect::<Vec<_>>().join(" ")
-        );
+        let header = format!("# hsam eval\n\nCommand: `hsam eval {}`\n\n", std::env::args().skip(2).collect::<Vec<_>>().join(" "));
         write_atomic(&dir.join("report.md"), format!("{header}{md}").as_bytes())?;
         write_atomic(&dir.join("results.csv"), report::summary_csv(&summaries)?.as_bytes())?;
         write_atomic(&dir.join("results.json"), report::summary_json(&summaries)?.as_bytes())?;

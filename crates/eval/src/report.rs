@@ -55,7 +55,10 @@ pub fn markdown(summaries: &[Summary], labels: &dyn Fn(&str) -> String) -> Strin
     let _ = writeln!(out, "\nEpisodes per method and config: {episodes}.");
     for c in &configs {
         let _ = writeln!(out, "\n### {c}: all metrics\n");
-        let _ = writeln!(out, "| Method | AS | SS | TE | DF | DS | success | collision | timeout | time (s) | path (m) | min dist (m) | return |");
+        let _ = writeln!(
+            out,
+            "| Method | AS | SS | TE | DF | DS | success | collision | timeout | time (s) | path (m) | min dist (m) | return |"
+        );
         let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
         for m in &methods {
             if let Some(s) = find(m, c) {

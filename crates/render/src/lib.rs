@@ -264,7 +264,14 @@ pub fn svg(traj: &Trajectory) -> String {
     let _ = writeln!(s, r#"<rect x="{}" y="{}" width="{}" height="{}" fill="white"/>"#, -half, -half, 2.0 * half, 2.0 * half);
     let _ = writeln!(s, r#"<g transform="scale(1,-1)">"#);
     let h = cfg.world.size / 2.0;
-    let _ = writeln!(s, r##"<rect x="{}" y="{}" width="{}" height="{}" fill="none" stroke="#ccc" stroke-width="0.1"/>"##, -h, -h, 2.0 * h, 2.0 * h);
+    let _ = writeln!(
+        s,
+        r##"<rect x="{}" y="{}" width="{}" height="{}" fill="none" stroke="#ccc" stroke-width="0.1"/>"##,
+        -h,
+        -h,
+        2.0 * h,
+        2.0 * h
+    );
     let _ = writeln!(s, r##"<circle r="{}" fill="none" stroke="#ccc" stroke-width="0.1"/>"##, cfg.humans.circle_radius);
     for poly in &cfg.world.obstacles {
         let pts: Vec<String> = poly.iter().map(|v| format!("{},{}", v[0], v[1])).collect();
@@ -293,7 +300,12 @@ pub fn svg(traj: &Trajectory) -> String {
     }
     for (p, v) in traj.pois.iter().zip(&visitor) {
         let fill = v.map_or("#f0a01e", |i| ROBOT_COLORS[i % ROBOT_COLORS.len()]);
-        let _ = writeln!(s, r##"<rect x="{}" y="{}" width="0.8" height="0.8" fill="{fill}" stroke="#333" stroke-width="0.05"/>"##, p.x - 0.4, p.y - 0.4);
+        let _ = writeln!(
+            s,
+            r##"<rect x="{}" y="{}" width="0.8" height="0.8" fill="{fill}" stroke="#333" stroke-width="0.05"/>"##,
+            p.x - 0.4,
+            p.y - 0.4
+        );
     }
     if let Some(last) = traj.frames.last() {
         for hp in &last.humans {

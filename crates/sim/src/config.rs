@@ -424,7 +424,12 @@ impl SimConfig {
             if per < 2.0 * h.radius {
                 return Err(err(
                     "humans.count",
-                    &format!("at most {} pedestrians of radius {} on a circle of radius {}", (2.0 * std::f64::consts::PI * h.circle_radius / (2.0 * h.radius)).floor(), h.radius, h.circle_radius),
+                    &format!(
+                        "at most {} pedestrians of radius {} on a circle of radius {}",
+                        (2.0 * std::f64::consts::PI * h.circle_radius / (2.0 * h.radius)).floor(),
+                        h.radius,
+                        h.circle_radius
+                    ),
                     h.count,
                 ));
             }
@@ -440,7 +445,11 @@ impl SimConfig {
         let half = self.world.size / 2.0;
         let inner = h.circle_radius + p.circle_margin;
         if inner >= half {
-            return Err(err("world.size", &format!("more than twice humans.circle_radius + pois.circle_margin = {inner}"), self.world.size));
+            return Err(err(
+                "world.size",
+                &format!("more than twice humans.circle_radius + pois.circle_margin = {inner}"),
+                self.world.size,
+            ));
         }
         if r.start_ring_radius + r.start_noise + r.radius > half {
             return Err(err("robots.start_ring_radius", &format!("a ring inside the world (half size {half})"), r.start_ring_radius));
@@ -452,7 +461,11 @@ impl SimConfig {
         if disc * p.count as f64 > 0.3 * area {
             return Err(err(
                 "pois.count",
-                &format!("at most {} POIs with separation {} in this world", (0.3 * area / disc.max(f64::MIN_POSITIVE)).floor(), p.min_separation),
+                &format!(
+                    "at most {} POIs with separation {} in this world",
+                    (0.3 * area / disc.max(f64::MIN_POSITIVE)).floor(),
+                    p.min_separation
+                ),
                 p.count,
             ));
         }

@@ -21,7 +21,7 @@ use crate::config::{CollisionRule, SimConfig};
 use crate::controller::Action;
 use crate::event::{Collider, Event};
 use crate::geom::{dist_sq_point_segment, segment_distance, swept_distance};
-use crate::orca::{self, OrcaAgent, OrcaNeighbor, OrcaParams, OrcaScratch, Obstacles};
+use crate::orca::{self, Obstacles, OrcaAgent, OrcaNeighbor, OrcaParams, OrcaScratch};
 use crate::reward;
 
 /// RNG stream of scenario generation and pedestrian behaviour (ChaCha
@@ -138,9 +138,8 @@ impl Env {
     /// Validates `cfg` and generates the scenario of `seed`.
     pub fn new(cfg: SimConfig, seed: u64) -> Result<Self, SimError> {
         cfg.validate()?;
-        let obstacles = Obstacles::new(
-            &cfg.world.obstacles.iter().map(|p| p.iter().map(|v| DVec2::new(v[0], v[1])).collect()).collect::<Vec<_>>(),
-        );
+        let obstacles =
+            Obstacles::new(&cfg.world.obstacles.iter().map(|p| p.iter().map(|v| DVec2::new(v[0], v[1])).collect()).collect::<Vec<_>>());
         let mut env = Self {
             seed,
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -236,8 +235,7 @@ impl Env {
             let mut placed = None;
             for _ in 0..MAX_TRIES {
                 let p = base + self.noise(r.start_noise);
-                let free = self.robot_starts.iter().all(|q| q.distance(p) > 2.0 * r.radius)
-                    && self.clear_of_obstacles(p, r.radius);
+                let free = self.robot_starts.iter().all(|q| q.distance(p) > 2.0 * r.radius) && self.clear_of_obstacles(p, r.radius);
                 if free {
                     placed = Some(p);
                     break;
@@ -397,7 +395,15 @@ impl Env {
 
         // 6. Reward.
         let progress: Vec<f64> = (0..self.robots.len()).map(|i| prev_dist[i] - self.target_distance_of(i, self.robots[i].target)).collect();
-        reward::per_robot_into(&self.cfg.reward, self.robots.len(), &out.events, &out.min_human_distance, &progress, self.time(), &mut out.rewards);
+        reward::per_robot_into(
+            &self.cfg.reward,
+            self.robots.len(),
+            &out.events,
+            &out.min_human_distance,
+            &progress,
+            self.time(),
+            &mut out.rewards,
+        );
 
         // 7. Episode end, decisions, history.
         let all_visited = out.events.iter().any(|e| matches!(e, Event::AllVisited));
@@ -477,7 +483,8 @@ impl Env {
 
     fn compute_human_velocities(&mut self) {
         let h = &self.cfg.humans;
-        let params = OrcaParams { time_step: self.cfg.time_step, time_horizon: h.orca.time_horizon, time_horizon_obst: h.orca.time_horizon_obst };
+        let params =
+            OrcaParams { time_step: self.cfg.time_step, time_horizon: h.orca.time_horizon, time_horizon_obst: h.orca.time_horizon_obst };
         let orca_radius = h.radius + h.orca.safety_space;
         let robot_radius = self.cfg.robots.radius + h.orca.safety_space;
         let n_h = self.humans.len();
@@ -560,7 +567,9 @@ impl Env {
         for i in 0..n {
             if let Some(t) = self.robots[i].target {
                 let poi = &self.pois[t];
-                if poi.visited_by.is_none() && dist_sq_point_segment(self.prev_robot_pos[i], self.robots[i].position, poi.position) < vr * vr {
+                if poi.visited_by.is_none()
+                    && dist_sq_point_segment(self.prev_robot_pos[i], self.robots[i].position, poi.position) < vr * vr
+                {
                     self.pois[t].visited_by = Some(i);
                     out.events.push(Event::PoiVisited { robot: i, poi: t });
                 }

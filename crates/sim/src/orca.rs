@@ -91,11 +91,7 @@ impl Obstacles {
             for i in 0..n {
                 let next = (i + 1) % n;
                 let prev = (i + n - 1) % n;
-                let is_convex = if n == 2 {
-                    true
-                } else {
-                    left_of(poly[prev], poly[i], poly[next]) >= 0.0
-                };
+                let is_convex = if n == 2 { true } else { left_of(poly[prev], poly[i], poly[next]) >= 0.0 };
                 vertices.push(ObstacleVertex {
                     point: poly[i],
                     next: base + next,
@@ -226,20 +222,15 @@ pub fn compute_new_velocity(
                 // Project on cut-off circle.
                 let w_length = w_length_sq.sqrt();
                 let unit_w = w / w_length;
-                (
-                    DVec2::new(unit_w.y, -unit_w.x),
-                    (combined_radius * inv_time_horizon - w_length) * unit_w,
-                )
+                (DVec2::new(unit_w.y, -unit_w.x), (combined_radius * inv_time_horizon - w_length) * unit_w)
             } else {
                 // Project on legs.
                 let leg = (dist_sq - combined_radius_sq).sqrt();
                 let rp = relative_position;
                 let direction = if rp.perp_dot(w) > 0.0 {
-                    DVec2::new(rp.x * leg - rp.y * combined_radius, rp.x * combined_radius + rp.y * leg)
-                        / dist_sq
+                    DVec2::new(rp.x * leg - rp.y * combined_radius, rp.x * combined_radius + rp.y * leg) / dist_sq
                 } else {
-                    -DVec2::new(rp.x * leg + rp.y * combined_radius, -rp.x * combined_radius + rp.y * leg)
-                        / dist_sq
+                    -DVec2::new(rp.x * leg + rp.y * combined_radius, -rp.x * combined_radius + rp.y * leg) / dist_sq
                 };
                 let dot2 = relative_velocity.dot(direction);
                 (direction, dot2 * direction - relative_velocity)
@@ -250,10 +241,7 @@ pub fn compute_new_velocity(
             let w = relative_velocity - inv_time_step * relative_position;
             let w_length = w.length();
             let unit_w = w / w_length;
-            (
-                DVec2::new(unit_w.y, -unit_w.x),
-                (combined_radius * inv_time_step - w_length) * unit_w,
-            )
+            (DVec2::new(unit_w.y, -unit_w.x), (combined_radius * inv_time_step - w_length) * unit_w)
         };
         lines.push(Line { point: agent.velocity + other.responsibility * u, direction });
     }
@@ -266,13 +254,7 @@ pub fn compute_new_velocity(
     result
 }
 
-fn obstacle_lines(
-    agent: &OrcaAgent,
-    obstacles: &Obstacles,
-    obstacle_neighbors: &[usize],
-    params: &OrcaParams,
-    lines: &mut Vec<Line>,
-) {
+fn obstacle_lines(agent: &OrcaAgent, obstacles: &Obstacles, obstacle_neighbors: &[usize], params: &OrcaParams, lines: &mut Vec<Line>) {
     let inv_tho = 1.0 / params.time_horizon_obst;
     let radius = agent.radius;
     let radius_sq = radius * radius;
@@ -378,30 +360,18 @@ fn obstacle_lines(
 
         if (t < 0.0 && t_left < 0.0) || (same && t_left < 0.0 && t_right < 0.0) {
             let unit_w = (v - left_cutoff).normalize();
-            lines.push(Line {
-                direction: DVec2::new(unit_w.y, -unit_w.x),
-                point: left_cutoff + radius * inv_tho * unit_w,
-            });
+            lines.push(Line { direction: DVec2::new(unit_w.y, -unit_w.x), point: left_cutoff + radius * inv_tho * unit_w });
             continue;
         }
         if t > 1.0 && t_right < 0.0 {
             let unit_w = (v - right_cutoff).normalize();
-            lines.push(Line {
-                direction: DVec2::new(unit_w.y, -unit_w.x),
-                point: right_cutoff + radius * inv_tho * unit_w,
-            });
+            lines.push(Line { direction: DVec2::new(unit_w.y, -unit_w.x), point: right_cutoff + radius * inv_tho * unit_w });
             continue;
         }
 
-        let dist_sq_cutoff = if t < 0.0 || t > 1.0 || same {
-            f64::INFINITY
-        } else {
-            (v - (left_cutoff + t * cutoff_vec)).length_squared()
-        };
-        let dist_sq_left =
-            if t_left < 0.0 { f64::INFINITY } else { (v - (left_cutoff + t_left * left_leg)).length_squared() };
-        let dist_sq_right =
-            if t_right < 0.0 { f64::INFINITY } else { (v - (right_cutoff + t_right * right_leg)).length_squared() };
+        let dist_sq_cutoff = if !(0.0..=1.0).contains(&t) || same { f64::INFINITY } else { (v - (left_cutoff + t * cutoff_vec)).length_squared() };
+        let dist_sq_left = if t_left < 0.0 { f64::INFINITY } else { (v - (left_cutoff + t_left * left_leg)).length_squared() };
+        let dist_sq_right = if t_right < 0.0 { f64::INFINITY } else { (v - (right_cutoff + t_right * right_leg)).length_squared() };
 
         let offset = |d: DVec2| radius * inv_tho * DVec2::new(-d.y, d.x);
         if dist_sq_cutoff <= dist_sq_left && dist_sq_cutoff <= dist_sq_right {
@@ -420,14 +390,7 @@ fn obstacle_lines(
 
 /// RVO2 `linearProgram1`: optimum on line `line_no` subject to lines before it
 /// and the speed circle; `false` when infeasible.
-fn linear_program1(
-    lines: &[Line],
-    line_no: usize,
-    radius: f64,
-    opt_velocity: DVec2,
-    direction_opt: bool,
-    result: &mut DVec2,
-) -> bool {
+fn linear_program1(lines: &[Line], line_no: usize, radius: f64, opt_velocity: DVec2, direction_opt: bool, result: &mut DVec2) -> bool {
     let line = lines[line_no];
     let dot = line.point.dot(line.direction);
     let discriminant = dot * dot + radius * radius - line.point.length_squared();
@@ -459,11 +422,7 @@ fn linear_program1(
     }
 
     *result = if direction_opt {
-        if opt_velocity.dot(line.direction) > 0.0 {
-            line.point + t_right * line.direction
-        } else {
-            line.point + t_left * line.direction
-        }
+        if opt_velocity.dot(line.direction) > 0.0 { line.point + t_right * line.direction } else { line.point + t_left * line.direction }
     } else {
         let t = line.direction.dot(opt_velocity - line.point);
         let t = if t < t_left {
@@ -502,14 +461,7 @@ fn linear_program2(lines: &[Line], radius: f64, opt_velocity: DVec2, direction_o
 
 /// RVO2 `linearProgram3`: minimises the maximum violation of the agent lines,
 /// keeping obstacle lines hard.
-fn linear_program3(
-    lines: &[Line],
-    num_obst_lines: usize,
-    begin_line: usize,
-    radius: f64,
-    result: &mut DVec2,
-    proj_lines: &mut Vec<Line>,
-) {
+fn linear_program3(lines: &[Line], num_obst_lines: usize, begin_line: usize, radius: f64, result: &mut DVec2, proj_lines: &mut Vec<Line>) {
     let mut distance = 0.0;
     for i in begin_line..lines.len() {
         let li = lines[i];

@@ -2,8 +2,8 @@
 //! random cases (with obstacles) and every step of RVO2 trajectories.
 //! Fixture: `tools/gen_orca_fixture.py`.
 
-use hsam_sim::orca::{self, Obstacles, OrcaAgent, OrcaNeighbor, OrcaParams, OrcaScratch};
 use hsam_sim::DVec2;
+use hsam_sim::orca::{self, Obstacles, OrcaAgent, OrcaNeighbor, OrcaParams, OrcaScratch};
 use serde_json::Value;
 
 fn v2(v: &Value) -> DVec2 {

@@ -15,8 +15,11 @@ fn config(robots: usize, humans: usize, pois: usize, time_limit: f64) -> SimConf
     toml::from_str(&text).unwrap()
 }
 
-fn scenario(robots: &[(f64, f64)], humans: &[((f64, f64), (f64, f64))], pois: &[(f64, f64)]) -> Scenario {
-    let v = |p: &(f64, f64)| DVec2::new(p.0, p.1);
+type P = (f64, f64);
+
+/// Robots, (pedestrian start, goal) pairs at 1 m/s, POIs.
+fn scenario(robots: &[P], humans: &[(P, P)], pois: &[P]) -> Scenario {
+    let v = |p: &P| DVec2::new(p.0, p.1);
     Scenario {
         robots: robots.iter().map(v).collect(),
         humans: humans.iter().map(|(p, g)| (v(p), v(g), 1.0)).collect(),

@@ -26,7 +26,12 @@ fn no_pedestrian_pedestrian_collision() {
                     for j in i + 1..now.len() {
                         let d = swept_distance(prev[i], now[i], prev[j], now[j]) - 2.0 * r;
                         worst = worst.min(d);
-                        assert!(d >= 0.0, "{}: seed {seed} step {}: pedestrians {i} and {j} collide (surface distance {d})", cfg.name, env.step_count());
+                        assert!(
+                            d >= 0.0,
+                            "{}: seed {seed} step {}: pedestrians {i} and {j} collide (surface distance {d})",
+                            cfg.name,
+                            env.step_count()
+                        );
                     }
                 }
                 prev = now;

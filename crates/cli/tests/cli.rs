@@ -1,0 +1,139 @@
+//! The real `hsam` binary: a smoke run of every subcommand on a tiny config,
+//! and bad input, each a clear error naming the file and field, non-zero
+//! exit, no panic.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn hsam(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hsam")).args(args).current_dir(root()).output().expect("hsam runs")
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn text(o: &Output) -> (String, String) {
+    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+/// Runs `eval` on a config file with `body` and expects a clean failure
+/// whose message contains every one of `needles`.
+fn bad_config(body: &str, needles: &[&str]) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.toml");
+    std::fs::write(&path, body).unwrap();
+    let o = hsam(&["eval", "--quiet", "--episodes", "1", "--config", path.to_str().unwrap()]);
+    let (_, err) = text(&o);
+    assert!(!o.status.success(), "accepted: {body}");
+    assert!(!err.contains("panicked"), "panic: {err}");
+    assert!(err.contains("bad.toml"), "error does not name the file: {err}");
+    for n in needles {
+        assert!(err.contains(n), "error lacks {n:?}: {err}");
+    }
+}
+
+const GOOD: &str = include_str!("../../../configs/tiny.toml");
+
+#[test]
+fn malformed_toml() {
+    bad_config("[sim\nname = 1", &["TOML", "line 1"]);
+}
+
+#[test]
+fn unknown_field() {
+    bad_config(&GOOD.replace("[sim.robots]", "[sim.robots]\nspeeed = 3.0"), &["unknown field", "speeed"]);
+}
+
+#[test]
+fn negative_and_zero_radius() {
+    bad_config(
+        &GOOD.replace("count = 2\nstart_ring_radius", "count = 2\nradius = -0.3\nstart_ring_radius"),
+        &["sim.robots.radius", "> 0", "-0.3"],
+    );
+    bad_config(&GOOD.replace("[sim.humans]\ncount = 2", "[sim.humans]\ncount = 2\nradius = 0.0"), &["sim.humans.radius", "> 0"]);
+}
+
+#[test]
+fn zero_robots() {
+    bad_config(&GOOD.replace("count = 2\nstart_ring_radius", "count = 0\nstart_ring_radius"), &["sim.robots.count", "at least 1"]);
+}
+
+#[test]
+fn more_pois_than_can_be_placed() {
+    bad_config(&GOOD.replace("count = 3", "count = 5000"), &["sim.pois.count", "at most"]);
+}
+
+#[test]
+fn missing_file() {
+    let o = hsam(&["eval", "--config", "no/such/file.toml"]);
+    let (_, err) = text(&o);
+    assert!(!o.status.success() && err.contains("no/such/file.toml"), "{err}");
+}
+
+#[test]
+fn unknown_method_and_zero_episodes() {
+    let o = hsam(&["eval", "--method", "magic"]);
+    let (_, err) = text(&o);
+    assert!(!o.status.success() && err.contains("unknown method `magic`") && err.contains("rta-orca"), "{err}");
+    let o = hsam(&["eval", "--episodes", "0"]);
+    let (_, err) = text(&o);
+    assert!(!o.status.success() && err.contains("--episodes") && err.contains("at least 1"), "{err}");
+}
+
+#[test]
+fn smoke_eval_writes_every_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("res");
+    let o =
+        hsam(&["eval", "--quiet", "--config", "configs/tiny.toml", "--episodes", "3", "--threads", "2", "--out", out.to_str().unwrap()]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(stdout.contains("| RTA-ORCA |") && stdout.contains("AS tiny"), "{stdout}");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("Greedy-A*"));
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5, "header + 4 methods");
+    assert!(csv.lines().next().unwrap().contains("social_score_ci95"));
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(json.as_array().unwrap().len(), 4);
+    assert_eq!(json[0]["allocation_score"]["n"], 3);
+    let eps = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    assert_eq!(eps.lines().count(), 13);
+    // No temporary files left behind.
+    assert!(std::fs::read_dir(&out).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().ends_with(".tmp")));
+}
+
+#[test]
+fn smoke_render_check_config_bench() {
+    let dir = tempfile::tempdir().unwrap();
+    let gif = dir.path().join("ep.gif");
+    let o = hsam(&["render", "--config", "configs/tiny.toml", "--method", "greedy-astar", "--size", "128", "--out", gif.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let bytes = std::fs::read(&gif).unwrap();
+    assert_eq!(&bytes[..6], b"GIF89a");
+    let svg = std::fs::read_to_string(gif.with_extension("svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("polyline"));
+
+    let o = hsam(&["check-config", "configs/tiny.toml", "configs/3r5h10p.toml"]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(stdout.contains("configs/tiny.toml: ok") && stdout.contains("sensor_range = 10.0"), "{stdout}");
+
+    let o = hsam(&["bench", "sim", "--config", "configs/tiny.toml", "--steps", "300", "--json"]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    for k in ["env_steps_per_s", "env_steps_per_s_with_obs", "orca_agent_steps_per_s"] {
+        assert!(v[k].as_f64().unwrap() > 0.0, "{k}");
+    }
+    assert_eq!(v["config"], "tiny");
+}
+
+#[test]
+fn help_on_every_subcommand() {
+    for sub in ["eval", "render", "bench", "check-config"] {
+        let o = hsam(&[sub, "--help"]);
+        assert!(o.status.success() && !o.stdout.is_empty(), "{sub}");
+    }
+}

@@ -1,0 +1,153 @@
+//! The harness: metrics on hand-built episodes, results independent of the
+//! thread count, seeds split by purpose.
+
+use hsam_baselines::{BaselineConfig, Method};
+use hsam_eval::{Outcome, Split, evaluate, run_episode, scenario_seeds};
+use hsam_sim::{Action, Controller, ControllerError, DVec2, Env, Scenario, SimConfig};
+
+fn config(robots: usize, humans: usize, pois: usize, time_limit: f64) -> SimConfig {
+    toml::from_str(&format!(
+        r#"
+        name = "hand"
+        time_limit = {time_limit}
+        robots = {{ count = {robots} }}
+        humans = {{ count = {humans}, goal_change_prob = 0.0, speed_min = 1.0, speed_max = 1.0 }}
+        pois = {{ count = {pois} }}
+        "#
+    ))
+    .unwrap()
+}
+
+fn shipped(i: usize) -> SimConfig {
+    #[derive(serde::Deserialize)]
+    struct File {
+        sim: SimConfig,
+    }
+    let t = [include_str!("../../../configs/3r5h10p.toml"), include_str!("../../../configs/5r10h20p.toml")][i];
+    toml::from_str::<File>(t).unwrap().sim
+}
+
+/// Targets POIs in index order and drives with a fixed velocity.
+struct Fixed(DVec2);
+
+impl Controller for Fixed {
+    fn reset(&mut self, _: &Env, _: u64) -> Result<(), ControllerError> {
+        Ok(())
+    }
+    fn act(&mut self, env: &Env, a: &mut Action) -> Result<(), ControllerError> {
+        for i in env.needs_decision().collect::<Vec<_>>() {
+            a.targets[i] = env.unvisited().next();
+        }
+        a.velocities.fill(self.0);
+        Ok(())
+    }
+}
+
+#[test]
+fn straight_run_without_pedestrians_scores_100() {
+    let cfg = config(1, 0, 2, 100.0);
+    let sc = Scenario { robots: vec![DVec2::new(0.0, -10.0)], humans: vec![], pois: vec![DVec2::new(0.0, -5.0), DVec2::new(0.0, 5.0)] };
+    let mut env = Env::from_scenario(cfg, &sc, 0).unwrap();
+    let m = run_episode(&mut env, &mut Fixed(DVec2::new(0.0, 1.0)), 0, None).unwrap();
+    assert_eq!(m.outcome, Outcome::Success);
+    assert_eq!(m.allocation_score, 100.0);
+    assert_eq!(m.time_efficiency, 1.0);
+    assert_eq!((m.discomfort_frequency, m.discomfort_severity, m.collisions), (0.0, 0.0, 0));
+    assert_eq!(m.social_score, 100.0);
+    assert_eq!(m.min_human_distance, None);
+    // 14.7 m driven: the second POI counts at 0.3 m before its centre.
+    assert!((m.path_length - 14.75).abs() < 1e-9, "{}", m.path_length);
+}
+
+#[test]
+fn timeout_after_one_of_two_pois() {
+    let cfg = config(1, 0, 2, 8.0);
+    let sc = Scenario { robots: vec![DVec2::new(0.0, -10.0)], humans: vec![], pois: vec![DVec2::new(0.0, -5.0), DVec2::new(0.0, 5.0)] };
+    let mut env = Env::from_scenario(cfg, &sc, 0).unwrap();
+    // The first POI (5 m) is reached in time, the second (15 m) is not.
+    let m = run_episode(&mut env, &mut Fixed(DVec2::new(0.0, 1.0)), 0, None).unwrap();
+    assert_eq!(m.outcome, Outcome::Timeout);
+    assert_eq!(m.allocation_score, 50.0);
+    assert_eq!(m.time, 8.0);
+    // Straight to the first POI: its visit came at 4.75 s for 5 m, capped at 1.
+    assert_eq!(m.time_efficiency, 1.0);
+    assert_eq!(m.social_score, 100.0);
+}
+
+#[test]
+fn walking_beside_a_pedestrian_is_uncomfortable_all_the_way() {
+    // Pedestrian and robot side by side, 0.35 m apart (surface), same speed.
+    let cfg = config(1, 1, 1, 100.0);
+    let sc = Scenario {
+        robots: vec![DVec2::new(0.0, 0.95)],
+        humans: vec![(DVec2::ZERO, DVec2::new(100.0, 0.0), 1.0)],
+        pois: vec![DVec2::new(10.0, 0.95)],
+    };
+    let mut env = Env::from_scenario(cfg, &sc, 0).unwrap();
+    let m = run_episode(&mut env, &mut Fixed(DVec2::new(1.0, 0.0)), 0, None).unwrap();
+    assert_eq!(m.outcome, Outcome::Success);
+    assert_eq!(m.discomfort_frequency, 1.0);
+    assert!((m.discomfort_severity - 0.10 / 0.45).abs() < 1e-9);
+    assert!((m.min_human_distance.unwrap() - 0.35).abs() < 1e-9);
+    assert_eq!(m.social_score, 0.0);
+}
+
+#[test]
+fn standing_in_a_pedestrians_way_is_a_collision() {
+    let cfg = config(1, 1, 1, 100.0);
+    let sc = Scenario {
+        robots: vec![DVec2::ZERO],
+        humans: vec![(DVec2::new(4.0, 0.0), DVec2::new(-100.0, 0.0), 1.0)],
+        pois: vec![DVec2::new(0.0, 20.0)],
+    };
+    let mut env = Env::from_scenario(cfg, &sc, 0).unwrap();
+    let m = run_episode(&mut env, &mut Fixed(DVec2::ZERO), 0, None).unwrap();
+    assert_eq!(m.outcome, Outcome::Collision);
+    assert_eq!(m.collisions, 1);
+    assert_eq!((m.allocation_score, m.social_score), (0.0, 0.0));
+    // 3.4 m to close at 1 m/s: 14 steps, the last one the collision.
+    assert_eq!(m.time, 3.5);
+    assert!(m.discomfort_frequency > 0.0 && m.discomfort_frequency < 1.0);
+}
+
+#[test]
+fn results_do_not_depend_on_thread_count() {
+    let seeds = scenario_seeds(Split::Test, 0, 24);
+    for cfg in [shipped(0), shipped(1)] {
+        for m in [Method::RtaOrca, Method::GreedyAstar] {
+            let run = |threads| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                pool.install(|| evaluate(&cfg, || m.build(&BaselineConfig::default()), &seeds, &|| {})).unwrap()
+            };
+            let one = run(1);
+            let two = run(2);
+            assert_eq!(one, two, "{m} on {}", cfg.name);
+            assert_eq!(one.iter().map(|e| e.seed).collect::<Vec<_>>(), seeds);
+        }
+    }
+}
+
+#[test]
+fn seed_splits_do_not_overlap() {
+    let a = scenario_seeds(Split::Train, 0, 1000);
+    let b = scenario_seeds(Split::Test, 0, 1000);
+    let c = scenario_seeds(Split::Validation, 0, 1000);
+    let d = scenario_seeds(Split::Test, 1, 1000);
+    for s in &b {
+        assert!(!a.contains(s) && !c.contains(s) && !d.contains(s));
+    }
+}
+
+#[test]
+fn greedy_beats_random_allocation() {
+    // Not a property of the code alone, but a regression guard on the
+    // baselines: on 30 scenarios greedy-orca visits more POIs than rta-orca.
+    let seeds = scenario_seeds(Split::Test, 0, 30);
+    let cfg = shipped(0);
+    let score = |m: Method| {
+        let eps = evaluate(&cfg, || m.build(&BaselineConfig::default()), &seeds, &|| {}).unwrap();
+        eps.iter().map(|e| e.allocation_score).sum::<f64>() / eps.len() as f64
+    };
+    let (g, r) = (score(Method::GreedyOrca), score(Method::RtaOrca));
+    assert!(g > r + 10.0, "greedy {g} vs rta {r}");
+}
