@@ -369,7 +369,8 @@ fn obstacle_lines(agent: &OrcaAgent, obstacles: &Obstacles, obstacle_neighbors: 
             continue;
         }
 
-        let dist_sq_cutoff = if !(0.0..=1.0).contains(&t) || same { f64::INFINITY } else { (v - (left_cutoff + t * cutoff_vec)).length_squared() };
+        let dist_sq_cutoff =
+            if !(0.0..=1.0).contains(&t) || same { f64::INFINITY } else { (v - (left_cutoff + t * cutoff_vec)).length_squared() };
         let dist_sq_left = if t_left < 0.0 { f64::INFINITY } else { (v - (left_cutoff + t_left * left_leg)).length_squared() };
         let dist_sq_right = if t_right < 0.0 { f64::INFINITY } else { (v - (right_cutoff + t_right * right_leg)).length_squared() };
 
