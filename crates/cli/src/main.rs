@@ -59,7 +59,7 @@ struct EvalArgs {
     #[arg(long = "method", value_name = "METHOD")]
     methods: Vec<Method>,
     /// Test episodes per method and config (the paper uses 500).
-    #[arg(long, default_value = "50", value_parser = episode_count)]
+    #[arg(long, default_value = "500", value_parser = episode_count)]
     episodes: usize,
     /// Base seed of the test scenarios (test seeds never overlap training seeds).
     #[arg(long, default_value_t = 0)]
@@ -93,7 +93,7 @@ struct RenderArgs {
     #[arg(long, default_value = "out/episode.gif")]
     out: PathBuf,
     /// Image side in pixels.
-    #[arg(long, default_value_t = 480)]
+    #[arg(long, default_value_t = 640)]
     size: u32,
     /// Draw every N-th step.
     #[arg(long, default_value_t = 2)]

@@ -20,7 +20,7 @@ pub struct RenderOptions {
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        Self { size: 480, stride: 2, delay_cs: 10 }
+        Self { size: 640, stride: 2, delay_cs: 10 }
     }
 }
 
@@ -183,14 +183,14 @@ fn draw_frame(pm: &mut Pixmap, traj: &Trajectory, view: &View, f: usize) {
         rect(pm, c.0 - poi_r, c.1 - poi_r, 2.0 * poi_r, 2.0 * poi_r, if visited { 8 } else { 7 });
     }
     for hp in &frame.humans {
-        circle(pm, view.px(*hp), view.len(cfg.humans.radius).max(2.5), 3);
+        circle(pm, view.px(*hp), view.len(cfg.humans.radius).max(3.5), 3);
     }
     for (r, &disc) in frame.robots.iter().zip(&frame.discomfort) {
         let c = view.px(*r);
         if disc {
-            ring(pm, c, view.len(cfg.robots.radius + cfg.reward.discomfort_dist).max(5.0), 2.0, 4);
+            ring(pm, c, view.len(cfg.robots.radius + cfg.reward.discomfort_dist).max(8.0), 2.0, 4);
         }
-        circle(pm, c, view.len(cfg.robots.radius).max(2.5), 5);
+        circle(pm, c, view.len(cfg.robots.radius).max(4.5), 5);
     }
     let total = traj.frames.last().map_or(0.0, |l| l.time);
     text(pm, &format!("t={:.1}s/{:.1}s", frame.time, total), 6.0, 6.0, 2.0);
