@@ -120,7 +120,6 @@ pub struct Env {
     pois: Vec<Poi>,
     robot_starts: Vec<DVec2>,
     step: u32,
-    next_goal_redraw: f64,
     done: bool,
     history: VecDeque<Frame>,
     // Scratch buffers, rebuilt every step.
@@ -149,7 +148,6 @@ impl Env {
             pois: Vec::new(),
             robot_starts: Vec::new(),
             step: 0,
-            next_goal_redraw: cfg.humans.goal_change_interval,
             done: false,
             history: VecDeque::with_capacity(cfg.observation.history),
             scratch: OrcaScratch::default(),
@@ -207,7 +205,6 @@ impl Env {
         self.rng.set_stream(STREAM_ENV);
         self.step = 0;
         self.done = false;
-        self.next_goal_redraw = self.cfg.humans.goal_change_interval;
         self.place_robots()?;
         self.place_humans()?;
         self.place_pois()?;
@@ -466,11 +463,10 @@ impl Env {
                 self.humans[i].v_pref = self.draw_speed();
             }
         }
-        // Periodic redraw: times are compared in whole steps, so that float
-        // accumulation cannot shift a redraw by one step.
-        let t = self.time();
-        if t + 1e-9 >= self.next_goal_redraw {
-            self.next_goal_redraw += self.cfg.humans.goal_change_interval;
+        // Periodic redraw, counted in whole steps so that float accumulation
+        // cannot shift a redraw by one step.
+        let every = (self.cfg.humans.goal_change_interval / self.cfg.time_step).round().max(1.0) as u32;
+        if self.step > 0 && self.step % every == 0 {
             let p = self.cfg.humans.goal_change_prob;
             for i in 0..self.humans.len() {
                 if self.rng.random_bool(p) {
