@@ -466,7 +466,7 @@ impl Env {
         // Periodic redraw, counted in whole steps so that float accumulation
         // cannot shift a redraw by one step.
         let every = (self.cfg.humans.goal_change_interval / self.cfg.time_step).round().max(1.0) as u32;
-        if self.step > 0 && self.step % every == 0 {
+        if self.step > 0 && self.step.is_multiple_of(every) {
             let p = self.cfg.humans.goal_change_prob;
             for i in 0..self.humans.len() {
                 if self.rng.random_bool(p) {

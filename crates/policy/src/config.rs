@@ -1,0 +1,226 @@
+//! Typed configuration of the learned methods (`[policy]` in an experiment file).
+
+use serde::{Deserialize, Serialize};
+
+/// The learned methods of the paper's ablation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LearnedMethod {
+    /// Spatial-temporal transformer + learned hypergraph diffusion, both levels.
+    HyperSamarl,
+    /// MLP encoders instead of transformer + hypergraph, both levels.
+    MlpSamarl,
+    /// Random balanced allocation + the Hyper-SAMARL local-action policy.
+    RtaSamarl,
+}
+
+impl LearnedMethod {
+    pub const ALL: [LearnedMethod; 3] = [LearnedMethod::HyperSamarl, LearnedMethod::MlpSamarl, LearnedMethod::RtaSamarl];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            LearnedMethod::HyperSamarl => "hyper-samarl",
+            LearnedMethod::MlpSamarl => "mlp-samarl",
+            LearnedMethod::RtaSamarl => "rta-samarl",
+        }
+    }
+
+    /// The row label of the paper's Table I.
+    pub fn label(self) -> &'static str {
+        match self {
+            LearnedMethod::HyperSamarl => "Hyper-SAMARL",
+            LearnedMethod::MlpSamarl => "MLP-SAMARL",
+            LearnedMethod::RtaSamarl => "RTA-SAMARL",
+        }
+    }
+
+    /// Whether the macro-action (allocation) is learned.
+    pub fn learns_allocation(self) -> bool {
+        !matches!(self, LearnedMethod::RtaSamarl)
+    }
+}
+
+impl std::str::FromStr for LearnedMethod {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| format!("unknown learned method `{s}`; expected one of: hyper-samarl, mlp-samarl, rta-samarl"))
+    }
+}
+
+/// Network sizes and the hypergraph / diffusion constants.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyConfig {
+    /// Width of every entity embedding (d in the paper's attention).
+    #[serde(default = "d_model")]
+    pub d_model: i64,
+    /// Attention heads (h); must divide `d_model`.
+    #[serde(default = "d_heads")]
+    pub heads: i64,
+    /// Hidden width of the transformer feed-forward layers.
+    #[serde(default = "d_ffn")]
+    pub ffn: i64,
+    /// Spatial attention blocks (across entities, per frame).
+    #[serde(default = "d_one")]
+    pub spatial_layers: i64,
+    /// Temporal attention blocks (across frames, per entity).
+    #[serde(default = "d_one")]
+    pub temporal_layers: i64,
+    /// Hidden width of MLPs: heads, critics, the MLP-SAMARL encoder.
+    #[serde(default = "d_hidden")]
+    pub hidden: i64,
+    /// Initial log standard deviation of the local-action Gaussian.
+    #[serde(default = "d_log_std")]
+    pub init_log_std: f64,
+    #[serde(default)]
+    pub hypergraph: HypergraphConfig,
+    #[serde(default)]
+    pub diffusion: DiffusionConfig,
+}
+
+/// Hypergraph construction from positions (paper §IV-B).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HypergraphConfig {
+    /// Each vertex spans one hyperedge with its k nearest valid vertices.
+    #[serde(default = "d_k")]
+    pub k: i64,
+    /// Hyperedge weight w(e) = exp(−mean distance from its centre / scale) (m).
+    #[serde(default = "d_scale")]
+    pub distance_scale: f64,
+}
+
+/// The learned nonlinear diffusion, the paper's Eq. (Diffusion).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiffusionConfig {
+    /// Exponent p of ϱ(x) = x^p and σ's (·)^{1/p}.
+    #[serde(default = "d_p")]
+    pub p: f64,
+    /// Restart weight α ∈ [0, 1]: G ← (α N(G) + (1 − α) E) / φ(·).
+    #[serde(default = "d_alpha")]
+    pub alpha: f64,
+    /// Stop when ‖G(k+1) − G(k)‖ / ‖G(k+1)‖ ≤ epsilon (every sample of the batch).
+    #[serde(default = "d_eps")]
+    pub epsilon: f64,
+    /// At most this many iterations (gradients flow through all of them).
+    #[serde(default = "d_kmax")]
+    pub k_max: i64,
+}
+
+fn d_model() -> i64 {
+    64
+}
+fn d_heads() -> i64 {
+    4
+}
+fn d_ffn() -> i64 {
+    128
+}
+fn d_one() -> i64 {
+    1
+}
+fn d_hidden() -> i64 {
+    128
+}
+fn d_log_std() -> f64 {
+    -0.5
+}
+fn d_k() -> i64 {
+    3
+}
+fn d_scale() -> f64 {
+    5.0
+}
+fn d_p() -> f64 {
+    2.0
+}
+fn d_alpha() -> f64 {
+    0.5
+}
+fn d_eps() -> f64 {
+    1e-3
+}
+fn d_kmax() -> i64 {
+    10
+}
+
+impl Default for HypergraphConfig {
+    fn default() -> Self {
+        Self { k: d_k(), distance_scale: d_scale() }
+    }
+}
+
+impl Default for DiffusionConfig {
+    fn default() -> Self {
+        Self { p: d_p(), alpha: d_alpha(), epsilon: d_eps(), k_max: d_kmax() }
+    }
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self {
+            d_model: d_model(),
+            heads: d_heads(),
+            ffn: d_ffn(),
+            spatial_layers: d_one(),
+            temporal_layers: d_one(),
+            hidden: d_hidden(),
+            init_log_std: d_log_std(),
+            hypergraph: HypergraphConfig::default(),
+            diffusion: DiffusionConfig::default(),
+        }
+    }
+}
+
+/// A policy value out of range; names the field.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{field}: expected {expected}, got {got}")]
+pub struct PolicyConfigError {
+    pub field: &'static str,
+    pub expected: &'static str,
+    pub got: String,
+}
+
+impl PolicyConfig {
+    pub fn validate(&self) -> Result<(), PolicyConfigError> {
+        let e = |field, expected, got: &dyn std::fmt::Display| Err(PolicyConfigError { field, expected, got: got.to_string() });
+        for (f, v) in [("d_model", self.d_model), ("heads", self.heads), ("ffn", self.ffn), ("hidden", self.hidden)] {
+            if v < 1 {
+                return e(f, "at least 1", &v);
+            }
+        }
+        if self.d_model % self.heads != 0 {
+            return e("heads", "a divisor of d_model", &self.heads);
+        }
+        if self.spatial_layers < 0 || self.temporal_layers < 0 {
+            return e("spatial_layers", "0 or more layers", &self.spatial_layers.min(self.temporal_layers));
+        }
+        if !self.init_log_std.is_finite() {
+            return e("init_log_std", "a finite number", &self.init_log_std);
+        }
+        if self.hypergraph.k < 1 {
+            return e("hypergraph.k", "at least 1 neighbour", &self.hypergraph.k);
+        }
+        if !(self.hypergraph.distance_scale.is_finite() && self.hypergraph.distance_scale > 0.0) {
+            return e("hypergraph.distance_scale", "a number > 0", &self.hypergraph.distance_scale);
+        }
+        let d = &self.diffusion;
+        if !(d.p >= 1.0 && d.p.is_finite()) {
+            return e("diffusion.p", "a finite number >= 1", &d.p);
+        }
+        if !(0.0..=1.0).contains(&d.alpha) {
+            return e("diffusion.alpha", "a number in [0, 1]", &d.alpha);
+        }
+        if !(d.epsilon.is_finite() && d.epsilon > 0.0) {
+            return e("diffusion.epsilon", "a number > 0", &d.epsilon);
+        }
+        if d.k_max < 1 {
+            return e("diffusion.k_max", "at least 1 iteration", &d.k_max);
+        }
+        Ok(())
+    }
+}

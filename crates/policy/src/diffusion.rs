@@ -1,0 +1,217 @@
+//! Learned nonlinear hypergraph diffusion, the paper's Eq. (Diffusion):
+//!
+//! G(k+1) = (α N(G(k)) + (1 − α) E) / φ(α N(G(k)) + (1 − α) E),
+//! N(G) = η(H W σ(Hᵀ ϱ(D_V^{-1/2} G))),
+//! ϱ(x) = x^p, σ(x) = MLP((D_E^{-1} x)^{1/p}), η(x) = MLP(D_V^{-1/2} x),
+//! φ(G) = 2 · sqrt(Σ_e w(e) ‖μ_e‖²), E = X⁺ / φ(X⁺),
+//!
+//! In φ, μ is the hyperedge p-mean of HyperND (Prokopchik et al. 2022),
+//! μ = (D_E^{-1} Hᵀ ϱ(D_V^{-1/2} G))^{1/p}, i.e. σ without its MLP: that keeps
+//! φ homogeneous of degree 1 (φ(cG) = c φ(G)), so every iterate is exactly
+//! φ-normalised (φ(G(k)) = 1). With the learned σ inside φ the output's
+//! scale would drift with the MLP's weights (measured: φ(G*) ≈ 10 at
+//! initialisation). The learned σ and η parameterise the diffusion map N.
+//!
+//! iterated from G(0) = E until ‖G(k+1) − G(k)‖ / ‖G(k+1)‖ ≤ ε for every
+//! sample, or K_max iterations, with gradients through the unrolled loop.
+//!
+//! Positivity: x^p and x^{1/p} need non-negative inputs. X⁺ = softplus(X_ST),
+//! and both MLPs end in a softplus, so every quantity raised to a power is
+//! ≥ 0 by construction (and clamped at 0 against rounding). Invalid vertices
+//! are zeroed after every step; degrees are clamped away from 0 before the
+//! inverse square root.
+
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+use crate::config::DiffusionConfig;
+use crate::encoder::linear;
+use crate::hypergraph::Hypergraph;
+
+const EPS: f64 = 1e-6;
+
+/// Two-layer MLP ending in softplus (keeps the diffusion non-negative).
+#[derive(Debug)]
+struct PositiveMlp {
+    l1: nn::Linear,
+    l2: nn::Linear,
+}
+
+impl PositiveMlp {
+    fn new(vs: &nn::Path, d: i64) -> Self {
+        Self { l1: linear(vs / "l1", d, d, 2f64.sqrt()), l2: linear(vs / "l2", d, d, 1.0) }
+    }
+    fn forward(&self, x: &Tensor) -> Tensor {
+        self.l2.forward(&self.l1.forward(x).relu()).softplus()
+    }
+}
+
+/// The diffusion operator with its learned σ and η.
+#[derive(Debug)]
+pub struct Diffusion {
+    sigma: PositiveMlp,
+    eta: PositiveMlp,
+    cfg: DiffusionConfig,
+}
+
+/// Result of a diffusion.
+#[derive(Debug)]
+pub struct Diffused {
+    /// G* `[B, N, d]`.
+    pub g: Tensor,
+    /// Iterations run.
+    pub iterations: i64,
+    /// Relative change of the last iteration (max over the batch).
+    pub last_change: f64,
+}
+
+impl Diffusion {
+    pub fn new(vs: &nn::Path, d: i64, cfg: &DiffusionConfig) -> Self {
+        Self { sigma: PositiveMlp::new(&(vs / "sigma"), d), eta: PositiveMlp::new(&(vs / "eta"), d), cfg: cfg.clone() }
+    }
+
+    fn dv_inv_sqrt(hg: &Hypergraph) -> Tensor {
+        hg.dv.clamp_min(EPS).pow_tensor_scalar(-0.5).unsqueeze(-1) * hg.valid.unsqueeze(-1)
+    }
+
+    /// The hyperedge p-mean (D_E^{-1} Hᵀ ϱ(D_V^{-1/2} G))^{1/p} `[B, E, d]`,
+    /// zero on empty hyperedges.
+    fn p_mean(&self, hg: &Hypergraph, g: &Tensor) -> Tensor {
+        let p = self.cfg.p;
+        let rho = (g * Self::dv_inv_sqrt(hg)).clamp_min(0.0).pow_tensor_scalar(p);
+        let agg = hg.h.transpose(1, 2).matmul(&rho);
+        let de_inv = (hg.de.clamp_min(1.0).reciprocal() * hg.de.gt(0.0).to_kind(Kind::Float)).unsqueeze(-1);
+        let x = agg * de_inv;
+        // The derivative of x^{1/p} is infinite at 0: clamp below at 1e-12,
+        // where the gradient is then 0 (the value error is at most 1e-12^{1/p}).
+        x.clamp_min(1e-12).pow_tensor_scalar(1.0 / p) * hg.de.gt(0.0).to_kind(Kind::Float).unsqueeze(-1)
+    }
+
+    /// σ(Hᵀ ϱ(D_V^{-1/2} G)) = MLP(p-mean): learned per-hyperedge features `[B, E, d]`.
+    fn edge_features(&self, hg: &Hypergraph, g: &Tensor) -> Tensor {
+        self.sigma.forward(&self.p_mean(hg, g)) * hg.de.gt(0.0).to_kind(Kind::Float).unsqueeze(-1)
+    }
+
+    /// φ(G) `[B, 1, 1]`.
+    pub fn phi(&self, hg: &Hypergraph, g: &Tensor) -> Tensor {
+        let mu = self.p_mean(hg, g);
+        let s = (mu.square().sum_dim_intlist(-1, false, Kind::Float) * &hg.w).sum_dim_intlist(-1, false, Kind::Float);
+        (s.clamp_min(EPS).sqrt() * 2.0).view([-1, 1, 1])
+    }
+
+    /// N(G) `[B, N, d]`.
+    pub fn diffusion_map(&self, hg: &Hypergraph, g: &Tensor) -> Tensor {
+        let mu = self.edge_features(hg, g);
+        let hw = &hg.h * hg.w.unsqueeze(1);
+        let z = hw.matmul(&mu);
+        self.eta.forward(&(z * Self::dv_inv_sqrt(hg))) * hg.valid.unsqueeze(-1)
+    }
+
+    /// Diffuses vertex features `x_st` `[B, N, d]` on `hg`.
+    pub fn forward(&self, hg: &Hypergraph, x_st: &Tensor) -> Diffused {
+        let vf = hg.valid.unsqueeze(-1);
+        let x_pos = x_st.softplus() * &vf;
+        let e = &x_pos / self.phi(hg, &x_pos);
+        let a = self.cfg.alpha;
+        let mut g = e.shallow_clone();
+        let mut iterations = 0;
+        let mut last_change = f64::INFINITY;
+        while iterations < self.cfg.k_max {
+            let f = self.diffusion_map(hg, &g) * a + &e * (1.0 - a);
+            let next = &f / self.phi(hg, &f);
+            iterations += 1;
+            last_change = tch::no_grad(|| {
+                let num = (&next - &g).square().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float).sqrt();
+                let den = next.square().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float).sqrt().clamp_min(EPS);
+                (num / den).max().double_value(&[])
+            });
+            g = next;
+            if last_change <= self.cfg.epsilon {
+                break;
+            }
+        }
+        Diffused { g, iterations, last_change }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hypergraph;
+    use tch::{Device, nn::VarStore};
+
+    fn random_case(seed: i64, b: i64, n: i64, d: i64) -> (Tensor, Tensor, Tensor) {
+        tch::manual_seed(seed);
+        let pos = Tensor::randn([b, n, 2], (Kind::Float, Device::Cpu)) * 5.0;
+        let valid = Tensor::rand([b, n], (Kind::Float, Device::Cpu)).gt(0.2);
+        let x = Tensor::randn([b, n, d], (Kind::Float, Device::Cpu));
+        (pos, valid, x)
+    }
+
+    fn model(seed: i64) -> (VarStore, Diffusion) {
+        tch::manual_seed(seed);
+        let vs = VarStore::new(Device::Cpu);
+        let m = Diffusion::new(&vs.root(), 16, &DiffusionConfig { k_max: 30, ..DiffusionConfig::default() });
+        (vs, m)
+    }
+
+    #[test]
+    fn converges_on_random_inputs_within_k_max() {
+        for seed in 0..5 {
+            let (_vs, m) = model(seed);
+            let (pos, valid, x) = random_case(100 + seed, 4, 12, 16);
+            let hg = hypergraph::build(&pos, &valid, 3, 5.0);
+            let out = m.forward(&hg, &x);
+            assert!(out.last_change <= 1e-3, "seed {seed}: change {} after {} iterations", out.last_change, out.iterations);
+            assert!(out.iterations < 30);
+        }
+    }
+
+    #[test]
+    fn output_is_phi_normalised_and_non_negative() {
+        let (_vs, m) = model(1);
+        let (pos, valid, x) = random_case(7, 3, 10, 16);
+        let hg = hypergraph::build(&pos, &valid, 2, 5.0);
+        let out = m.forward(&hg, &x);
+        let phi: Vec<f32> = m.phi(&hg, &out.g).view([-1]).try_into().unwrap();
+        // φ is 1-homogeneous, so G* = F / φ(F) has φ(G*) = 1.
+        for v in phi {
+            assert!((v - 1.0).abs() < 1e-3, "φ(G*) = {v}");
+        }
+        assert!(out.g.min().double_value(&[]) >= 0.0);
+        // Invalid vertices stay zero.
+        let inv = valid.logical_not().unsqueeze(-1).to_kind(Kind::Float);
+        assert_eq!((&out.g * inv).abs().sum(Kind::Float).double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn equivariant_to_vertex_order() {
+        let (_vs, m) = model(2);
+        let (pos, valid, x) = random_case(11, 2, 9, 16);
+        let perm = Tensor::from_slice(&[4i64, 0, 8, 2, 7, 1, 3, 6, 5]);
+        let hg = hypergraph::build(&pos, &valid, 3, 5.0);
+        let out = m.forward(&hg, &x).g;
+        let hp = hypergraph::build(&pos.index_select(1, &perm), &valid.index_select(1, &perm), 3, 5.0);
+        let outp = m.forward(&hp, &x.index_select(1, &perm)).g;
+        let diff = (out.index_select(1, &perm) - outp).abs().max().double_value(&[]);
+        assert!(diff < 1e-5, "{diff}");
+    }
+
+    #[test]
+    fn gradients_are_finite_through_the_unrolled_iterations() {
+        let (vs, m) = model(3);
+        let (pos, valid, x) = random_case(13, 2, 8, 16);
+        let x = x.set_requires_grad(true);
+        let hg = hypergraph::build(&pos, &valid, 3, 5.0);
+        let out = m.forward(&hg, &x);
+        assert!(out.iterations >= 2);
+        out.g.square().sum(Kind::Float).backward();
+        let gx = x.grad();
+        assert!(gx.isfinite().all().int64_value(&[]) == 1);
+        assert!(gx.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+        for (name, v) in vs.variables() {
+            let g = v.grad();
+            assert!(g.defined() && g.isfinite().all().int64_value(&[]) == 1, "{name}");
+        }
+    }
+}

@@ -1,0 +1,20 @@
+//! Hyper-SAMARL's networks (paper §IV) on tch / libtorch: the
+//! spatial-temporal transformer ([`encoder`]), hypergraph construction
+//! ([`hypergraph`]), the learned nonlinear diffusion ([`diffusion`]), and the
+//! macro / local actor-critic heads of the three learned methods ([`model`]).
+//!
+//! Shapes are documented on every forward. The tch calls used here panic
+//! only on shape mismatches, which the constructors rule out: inputs come
+//! from [`ObsBatch`], whose shapes follow the `ObsLayout` the model was
+//! built with.
+
+pub mod batch;
+pub mod config;
+pub mod diffusion;
+pub mod encoder;
+pub mod hypergraph;
+pub mod model;
+
+pub use batch::ObsBatch;
+pub use config::{DiffusionConfig, HypergraphConfig, LearnedMethod, PolicyConfig, PolicyConfigError};
+pub use model::{ActorCritic, ActorOutput};
