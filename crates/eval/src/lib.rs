@@ -126,6 +126,11 @@ pub fn record_episode(cfg: &SimConfig, ctrl: &mut dyn Controller, seed: u64) -> 
     Ok((m, traj))
 }
 
+fn play(cfg: &SimConfig, ctrl: &mut dyn Controller, seed: u64) -> Result<EpisodeMetrics, EvalError> {
+    let mut env = Env::new(cfg.clone(), seed).map_err(|source| EvalError::Sim { seed, source })?;
+    run_episode(&mut env, ctrl, seed, None)
+}
+
 /// Evaluates a controller family on `seeds`, in parallel over the current
 /// rayon pool. Each episode gets a fresh controller from `make` and a fresh
 /// env, so results are independent of the thread count and of the order in
@@ -139,9 +144,25 @@ where
     seeds
         .par_iter()
         .map(|&seed| {
-            let mut env = Env::new(cfg.clone(), seed).map_err(|source| EvalError::Sim { seed, source })?;
-            let mut ctrl = make();
-            let m = run_episode(&mut env, &mut ctrl, seed, None);
+            let m = play(cfg, &mut make(), seed);
+            tick();
+            m
+        })
+        .collect()
+}
+
+/// [`evaluate`] on the calling thread, for controllers that cannot be
+/// shared across threads (a libtorch model parallelises inside each call).
+/// Gives the same results as [`evaluate`].
+pub fn evaluate_serial<C, M>(cfg: &SimConfig, make: M, seeds: &[u64], tick: &dyn Fn()) -> Result<Vec<EpisodeMetrics>, EvalError>
+where
+    C: Controller,
+    M: Fn() -> C,
+{
+    seeds
+        .iter()
+        .map(|&seed| {
+            let m = play(cfg, &mut make(), seed);
             tick();
             m
         })

@@ -122,6 +122,8 @@ fn results_do_not_depend_on_thread_count() {
             let one = run(1);
             let two = run(2);
             assert_eq!(one, two, "{m} on {}", cfg.name);
+            let serial = hsam_eval::evaluate_serial(&cfg, || m.build(&BaselineConfig::default()), &seeds, &|| {}).unwrap();
+            assert_eq!(one, serial, "{m} on {}", cfg.name);
             assert_eq!(one.iter().map(|e| e.seed).collect::<Vec<_>>(), seeds);
         }
     }

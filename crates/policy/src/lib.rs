@@ -17,4 +17,4 @@ pub mod model;
 
 pub use batch::ObsBatch;
 pub use config::{DiffusionConfig, HypergraphConfig, LearnedMethod, PolicyConfig, PolicyConfigError};
-pub use model::{ActorCritic, ActorOutput};
+pub use model::{ActorCritic, ActorOutput, critic_input_into, critic_input_len};

@@ -111,7 +111,7 @@ impl ActorCritic {
         let macro_head = Mlp::new(&(vs / "macro_actor"), 2 * d, cfg.hidden, 1, ACTOR_GAIN);
         let local_head = Mlp::new(&(vs / "local_actor"), d + fr, cfg.hidden, 2, ACTOR_GAIN);
         let log_std = vs.var("local_log_std", &[2], nn::Init::Const(cfg.init_log_std));
-        let s = layout.state_len() as i64;
+        let s = critic_input_len(layout) as i64;
         let macro_critic = Mlp::new(&(vs / "macro_critic"), s, cfg.hidden, 1, 1.0);
         let local_critic = Mlp::new(&(vs / "local_critic"), s, cfg.hidden, 1, 1.0);
         Self { method, layout: *layout, v_pref, encoder, macro_head, local_head, log_std, macro_critic, local_critic }
@@ -166,10 +166,26 @@ impl ActorCritic {
         ActorOutput { macro_logits, local_mean, local_log_std: self.log_std.shallow_clone(), diffusion_iterations: f.iterations }
     }
 
-    /// Centralized values `(macro, local)`, each `[B]`, of global states `[B, S]`.
+    /// Centralized values `(macro, local)`, each `[B]`, of critic inputs
+    /// `[B, S + R]` (see [`critic_input_into`]).
     pub fn values(&self, state: &Tensor) -> (Tensor, Tensor) {
         (self.macro_critic.forward(state).squeeze_dim(-1), self.local_critic.forward(state).squeeze_dim(-1))
     }
+}
+
+/// Length of a critic input: the global state, then a one-hot of the robot
+/// whose value it is (robots get different rewards, so one global state
+/// must map to per-robot values).
+pub fn critic_input_len(layout: &ObsLayout) -> usize {
+    layout.state_len() + layout.robot_capacity
+}
+
+/// Writes robot `robot`'s critic input from the global `state`.
+pub fn critic_input_into(state: &[f32], robot: usize, layout: &ObsLayout, out: &mut Vec<f32>) {
+    out.clear();
+    out.extend_from_slice(state);
+    out.resize(critic_input_len(layout), 0.0);
+    out[layout.state_len() + robot] = 1.0;
 }
 
 /// Log-probability and entropy of a masked categorical.
@@ -261,7 +277,7 @@ mod tests {
             let probs = out.macro_logits.softmax(-1, Kind::Float);
             assert_eq!(probs.select(1, 5).abs().sum(Kind::Float).double_value(&[]), 0.0);
             assert!(out.local_mean.abs().max().double_value(&[]) <= 1.0);
-            let state = Tensor::zeros([3, layout.state_len() as i64], (Kind::Float, Device::Cpu));
+            let state = Tensor::zeros([3, critic_input_len(&layout) as i64], (Kind::Float, Device::Cpu));
             let (vm, vl) = m.values(&state);
             assert_eq!((vm.size(), vl.size()), (vec![3], vec![3]));
         }

@@ -66,7 +66,8 @@ mod tests {
         // Episode 1: two steps, terminated. Episode 2: one step, truncated
         // with bootstrap value 4. Episode 3: one step, rollout cut, last value 2.
         // γ = 0.9, λ = 0.5.
-        let s = [tr(1.0, 0.5, End::Continue), tr(2.0, 1.0, End::Terminated), tr(0.0, 3.0, End::Truncated(4.0)), tr(1.0, 1.0, End::Continue)];
+        let s =
+            [tr(1.0, 0.5, End::Continue), tr(2.0, 1.0, End::Terminated), tr(0.0, 3.0, End::Truncated(4.0)), tr(1.0, 1.0, End::Continue)];
         let (adv, ret) = gae(&s, 2.0, 0.5);
         // t=3: δ = 1 + 0.9·2 − 1 = 1.8
         // t=2: δ = 0 + 0.9·4 − 3 = 0.6 (no carry across the boundary)

@@ -1,0 +1,202 @@
+//! Training hyper-parameters (`[train]` in an experiment file). Defaults: the
+//! paper's values where it gives them (lr 5e-4, PPO epochs 5, clip 0.2,
+//! entropy 0.01, 1e7 steps), marlbenchmark/on-policy's elsewhere.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Environment steps to train for, summed over parallel envs (paper: 1e7).
+    #[serde(default = "d_total")]
+    pub total_steps: u64,
+    /// Parallel environments per rollout.
+    #[serde(default = "d_envs")]
+    pub num_envs: usize,
+    /// Steps per environment per rollout.
+    #[serde(default = "d_steps")]
+    pub num_steps: usize,
+    /// Adam learning rate, actors and critics (paper: 5e-4).
+    #[serde(default = "d_lr")]
+    pub learning_rate: f64,
+    /// Adam epsilon.
+    #[serde(default = "d_adam_eps")]
+    pub adam_eps: f64,
+    /// PPO epochs per rollout (paper: 5).
+    #[serde(default = "d_epochs")]
+    pub update_epochs: usize,
+    /// Minibatches per epoch.
+    #[serde(default = "d_minibatches")]
+    pub num_minibatches: usize,
+    /// Discount γ.
+    #[serde(default = "d_gamma")]
+    pub gamma: f64,
+    /// GAE λ.
+    #[serde(default = "d_lambda")]
+    pub gae_lambda: f64,
+    /// PPO ratio clip ε (paper: 0.2).
+    #[serde(default = "d_clip")]
+    pub clip_coef: f64,
+    /// Entropy coefficient κ (paper: 0.01).
+    #[serde(default = "d_ent")]
+    pub ent_coef: f64,
+    /// Value-loss coefficient.
+    #[serde(default = "d_vf")]
+    pub vf_coef: f64,
+    /// Clip of the value change ε' (normalised units).
+    #[serde(default = "d_clip")]
+    pub value_clip: f64,
+    /// Huber threshold δ of the value loss.
+    #[serde(default = "d_huber")]
+    pub huber_delta: f64,
+    /// Global gradient-norm clip.
+    #[serde(default = "d_grad")]
+    pub max_grad_norm: f64,
+    /// Write a checkpoint every this many iterations (and at the end).
+    #[serde(default = "d_ckpt")]
+    pub checkpoint_every: u64,
+    /// Validation episodes (allocation and social score) per logged iteration.
+    #[serde(default = "d_val")]
+    pub validation_episodes: usize,
+    /// Validate every this many iterations.
+    #[serde(default = "d_val_every")]
+    pub validate_every: u64,
+    /// libtorch intra-op threads.
+    #[serde(default = "d_threads")]
+    pub threads: i32,
+}
+
+fn d_total() -> u64 {
+    10_000_000
+}
+fn d_envs() -> usize {
+    8
+}
+fn d_steps() -> usize {
+    128
+}
+fn d_lr() -> f64 {
+    5e-4
+}
+fn d_adam_eps() -> f64 {
+    1e-5
+}
+fn d_epochs() -> usize {
+    5
+}
+fn d_minibatches() -> usize {
+    4
+}
+fn d_gamma() -> f64 {
+    0.99
+}
+fn d_lambda() -> f64 {
+    0.95
+}
+fn d_clip() -> f64 {
+    0.2
+}
+fn d_ent() -> f64 {
+    0.01
+}
+fn d_vf() -> f64 {
+    1.0
+}
+fn d_huber() -> f64 {
+    10.0
+}
+fn d_grad() -> f64 {
+    10.0
+}
+fn d_ckpt() -> u64 {
+    10
+}
+fn d_val() -> usize {
+    8
+}
+fn d_val_every() -> u64 {
+    5
+}
+fn d_threads() -> i32 {
+    2
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            total_steps: d_total(),
+            num_envs: d_envs(),
+            num_steps: d_steps(),
+            learning_rate: d_lr(),
+            adam_eps: d_adam_eps(),
+            update_epochs: d_epochs(),
+            num_minibatches: d_minibatches(),
+            gamma: d_gamma(),
+            gae_lambda: d_lambda(),
+            clip_coef: d_clip(),
+            ent_coef: d_ent(),
+            vf_coef: d_vf(),
+            value_clip: d_clip(),
+            huber_delta: d_huber(),
+            max_grad_norm: d_grad(),
+            checkpoint_every: d_ckpt(),
+            validation_episodes: d_val(),
+            validate_every: d_val_every(),
+            threads: d_threads(),
+        }
+    }
+}
+
+/// A training value out of range; names the field.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{field}: expected {expected}, got {got}")]
+pub struct TrainConfigError {
+    pub field: &'static str,
+    pub expected: &'static str,
+    pub got: String,
+}
+
+impl TrainConfig {
+    pub fn validate(&self) -> Result<(), TrainConfigError> {
+        let e = |field, expected, got: &dyn std::fmt::Display| Err(TrainConfigError { field, expected, got: got.to_string() });
+        for (f, v) in [
+            ("total_steps", self.total_steps),
+            ("num_envs", self.num_envs as u64),
+            ("num_steps", self.num_steps as u64),
+            ("update_epochs", self.update_epochs as u64),
+            ("num_minibatches", self.num_minibatches as u64),
+            ("checkpoint_every", self.checkpoint_every),
+            ("validate_every", self.validate_every),
+        ] {
+            if v == 0 {
+                return e(f, "at least 1", &v);
+            }
+        }
+        for (f, v) in [
+            ("learning_rate", self.learning_rate),
+            ("adam_eps", self.adam_eps),
+            ("clip_coef", self.clip_coef),
+            ("value_clip", self.value_clip),
+            ("huber_delta", self.huber_delta),
+            ("max_grad_norm", self.max_grad_norm),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return e(f, "a finite number > 0", &v);
+            }
+        }
+        for (f, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
+            if !(0.0..=1.0).contains(&v) {
+                return e(f, "a number in [0, 1]", &v);
+            }
+        }
+        for (f, v) in [("ent_coef", self.ent_coef), ("vf_coef", self.vf_coef)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return e(f, "a finite number >= 0", &v);
+            }
+        }
+        if self.threads < 1 {
+            return e("threads", "at least 1", &self.threads);
+        }
+        Ok(())
+    }
+}

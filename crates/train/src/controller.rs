@@ -1,0 +1,139 @@
+//! A trained policy as a [`Controller`], so the evaluation harness, the
+//! renderer and the benchmarks drive it like any classical method.
+
+use hsam_baselines::Allocator;
+use hsam_policy::{ActorCritic, ObsBatch};
+use hsam_sim::obs::{self, Observation};
+use hsam_sim::{Action, Controller, ControllerError, DVec2, Env};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use tch::{Device, Kind};
+
+/// How actions are drawn from the policy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActionMode {
+    /// Most likely POI, mean velocity (evaluation).
+    Deterministic,
+    /// Sampled (as in training), from the controller's seeded stream.
+    Stochastic,
+}
+
+/// Samples a masked categorical given its logits (`-1e9` entries never win).
+pub fn sample_categorical(logits: &[f32], rng: &mut ChaCha8Rng) -> usize {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let w: Vec<f64> = logits.iter().map(|&l| f64::from(l - max).exp()).collect();
+    let total: f64 = w.iter().sum();
+    let mut u = rng.random::<f64>() * total;
+    for (i, wi) in w.iter().enumerate() {
+        if u < *wi {
+            return i;
+        }
+        u -= wi;
+    }
+    w.iter().rposition(|&x| x > 0.0).unwrap_or(0)
+}
+
+/// Index of the largest logit (lowest index on ties).
+pub fn argmax(logits: &[f32]) -> usize {
+    logits.iter().enumerate().fold((0, f32::NEG_INFINITY), |best, (i, &l)| if l > best.1 { (i, l) } else { best }).0
+}
+
+/// A standard normal draw from the controller's stream.
+pub fn normal(rng: &mut ChaCha8Rng) -> f32 {
+    rng.sample(StandardNormal)
+}
+
+pub struct LearnedController<'a> {
+    net: &'a ActorCritic,
+    mode: ActionMode,
+    device: Device,
+    obs: Vec<Observation>,
+    rta: Option<Allocator>,
+    rng: ChaCha8Rng,
+}
+
+impl<'a> LearnedController<'a> {
+    pub fn new(net: &'a ActorCritic, mode: ActionMode, device: Device) -> Self {
+        let rta = (!net.method.learns_allocation()).then(Allocator::rta);
+        Self { net, mode, device, obs: Vec::new(), rta, rng: ChaCha8Rng::seed_from_u64(0) }
+    }
+}
+
+impl Controller for LearnedController<'_> {
+    fn reset(&mut self, env: &Env, seed: u64) -> Result<(), ControllerError> {
+        let layout = *self.net.layout();
+        let cfg = env.config();
+        let (r, h, p) = cfg.capacities();
+        if (r, h, p, cfg.observation.history) != (layout.robot_capacity, layout.human_capacity, layout.poi_capacity, layout.history) {
+            return Err(format!(
+                "the policy was built for {} robot / {} pedestrian / {} POI slots and history {}, the config {} has {r} / {h} / {p} and {}",
+                layout.robot_capacity, layout.human_capacity, layout.poi_capacity, layout.history, cfg.name, cfg.observation.history
+            )
+            .into());
+        }
+        self.obs = vec![Observation::new(&layout); env.robots().len()];
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.rng.set_stream(hsam_baselines::alloc::STREAM_CONTROLLER);
+        if let Some(a) = &mut self.rta {
+            a.reset(env, seed);
+        }
+        Ok(())
+    }
+
+    fn act(&mut self, env: &Env, action: &mut Action) -> Result<(), ControllerError> {
+        let layout = *self.net.layout();
+        for (i, o) in self.obs.iter_mut().enumerate() {
+            obs::observe_into(env, &layout, i, o);
+        }
+        let batch = ObsBatch::new(&self.obs.iter().collect::<Vec<_>>(), &layout, self.device);
+        let out = tch::no_grad(|| self.net.actor(&batch));
+        let p = layout.poi_capacity;
+        let logits: Vec<f32> = out.macro_logits.to_device(Device::Cpu).to_kind(Kind::Float).view([-1]).try_into()?;
+        let mean: Vec<f32> = out.local_mean.to_device(Device::Cpu).to_kind(Kind::Float).view([-1]).try_into()?;
+        let log_std: Vec<f32> = out.local_log_std.to_device(Device::Cpu).to_kind(Kind::Float).try_into()?;
+        match &mut self.rta {
+            Some(a) => a.assign(env, &mut action.targets),
+            None => {
+                for i in env.needs_decision().collect::<Vec<_>>() {
+                    let row = &logits[i * p..(i + 1) * p];
+                    action.targets[i] = Some(match self.mode {
+                        ActionMode::Deterministic => argmax(row),
+                        ActionMode::Stochastic => sample_categorical(row, &mut self.rng),
+                    });
+                }
+            }
+        }
+        for (i, v) in action.velocities.iter_mut().enumerate() {
+            let (mx, my) = (mean[2 * i], mean[2 * i + 1]);
+            *v = match self.mode {
+                ActionMode::Deterministic => DVec2::new(f64::from(mx), f64::from(my)),
+                ActionMode::Stochastic => DVec2::new(
+                    f64::from(mx + log_std[0].exp() * normal(&mut self.rng)),
+                    f64::from(my + log_std[1].exp() * normal(&mut self.rng)),
+                ),
+            };
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn masked_entries_are_never_sampled() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let logits = [-1e9, 0.0, 1.0, -1e9];
+        let mut counts = [0; 4];
+        for _ in 0..2000 {
+            counts[sample_categorical(&logits, &mut rng)] += 1;
+        }
+        assert_eq!((counts[0], counts[3]), (0, 0));
+        // p(2) = e / (1 + e) ≈ 0.731
+        let p2 = f64::from(counts[2]) / 2000.0;
+        assert!((p2 - 0.731).abs() < 0.04, "{p2}");
+        assert_eq!(argmax(&logits), 2);
+    }
+}

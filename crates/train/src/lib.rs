@@ -1,0 +1,16 @@
+//! MAPPO training of the learned methods (paper §IV-C): rollouts over
+//! parallel envs, semi-MDP macro transitions, GAE, PPO updates with value
+//! normalisation, checkpointable optimiser state, and the trained policy as
+//! a `Controller` for evaluation.
+
+pub mod adam;
+pub mod config;
+pub mod controller;
+pub mod gae;
+pub mod ppo;
+pub mod trainer;
+pub mod value_norm;
+
+pub use config::{TrainConfig, TrainConfigError};
+pub use controller::{ActionMode, LearnedController};
+pub use trainer::{IterationStats, TrainError, TrainState, Trainer};
