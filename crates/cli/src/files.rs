@@ -5,7 +5,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use hsam_baselines::BaselineConfig;
+use hsam_policy::PolicyConfig;
 use hsam_sim::{Env, SimConfig};
+use hsam_train::{CheckpointMeta, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 /// The shipped paper configurations, embedded so that the defaults work from
@@ -16,14 +18,19 @@ pub const SHIPPED: [(&str, &str); 3] = [
     ("configs/5r10h20p.toml", include_str!("../../../configs/5r10h20p.toml")),
 ];
 
-/// One experiment file: the scenario (`[sim]`) and the classical planners'
-/// parameters (`[baselines]`, optional).
+/// One experiment file: the scenario (`[sim]`), the classical planners'
+/// parameters (`[baselines]`), the learned policy's networks (`[policy]`)
+/// and training (`[train]`); all but `[sim]` optional.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Experiment {
     pub sim: SimConfig,
     #[serde(default)]
     pub baselines: BaselineConfig,
+    #[serde(default)]
+    pub policy: PolicyConfig,
+    #[serde(default)]
+    pub train: TrainConfig,
 }
 
 impl Experiment {
@@ -33,6 +40,8 @@ impl Experiment {
     pub fn parse(text: &str, origin: &str) -> Result<Self> {
         let exp: Experiment = toml::from_str(text).map_err(|e| anyhow::anyhow!("{origin}: {}", e.to_string().trim_end()))?;
         exp.sim.validate().map_err(|e| anyhow::anyhow!("{origin}: sim.{e}"))?;
+        exp.policy.validate().map_err(|e| anyhow::anyhow!("{origin}: policy.{e}"))?;
+        exp.train.validate().map_err(|e| anyhow::anyhow!("{origin}: train.{e}"))?;
         Env::new(exp.sim.clone(), 0).map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
         Ok(exp)
     }
@@ -76,4 +85,31 @@ pub fn peak_rss_mib() -> Option<f64> {
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib / 1024.0)
+}
+
+/// `DIR/checkpoint.safetensors` and `DIR/checkpoint.json`.
+pub fn checkpoint_paths(dir: &Path) -> (PathBuf, PathBuf) {
+    (dir.join("checkpoint.safetensors"), dir.join("checkpoint.json"))
+}
+
+/// Writes a checkpoint atomically: tensors first, then the metadata that
+/// points at them (each through a temporary file and a rename).
+pub fn write_checkpoint(dir: &Path, meta: &CheckpointMeta, tensors: &[(String, tch::Tensor)]) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create directory {}", dir.display()))?;
+    let (weights, json) = checkpoint_paths(dir);
+    let tmp = dir.join(format!(".checkpoint.{}.tmp.safetensors", std::process::id()));
+    tch::Tensor::write_safetensors(tensors, &tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, &weights).with_context(|| format!("cannot move {} to {}", tmp.display(), weights.display()))?;
+    write_atomic(&json, serde_json::to_string_pretty(meta)?.as_bytes())
+}
+
+/// Reads a checkpoint; errors name the file and what is wrong with it.
+pub fn read_checkpoint(dir: &Path) -> Result<(CheckpointMeta, Vec<(String, tch::Tensor)>)> {
+    let (weights, json) = checkpoint_paths(dir);
+    let text = std::fs::read_to_string(&json).with_context(|| format!("cannot read checkpoint metadata {}", json.display()))?;
+    let meta: CheckpointMeta =
+        serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: not valid checkpoint metadata: {e}", json.display()))?;
+    let tensors = tch::Tensor::read_safetensors(&weights)
+        .map_err(|e| anyhow::anyhow!("{}: not a readable safetensors file: {e}", weights.display()))?;
+    Ok((meta, tensors))
 }

@@ -3,6 +3,7 @@
 
 mod bench;
 mod files;
+mod train_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -32,6 +33,8 @@ enum Command {
     Bench(BenchArgs),
     /// Parse and validate config files; print the resolved values.
     CheckConfig(CheckArgs),
+    /// Train a learned method with MAPPO.
+    Train(train_cmd::TrainArgs),
 }
 
 fn episode_count(s: &str) -> Result<usize, String> {
@@ -70,6 +73,11 @@ struct EvalArgs {
     /// Write report.md, results.csv, results.json and episodes.csv here.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
+    /// A trained run's directory (repeatable): adds its method's row. With
+    /// checkpoints and no --method, only they are evaluated; without --config,
+    /// on each checkpoint's own config.
+    #[arg(long = "checkpoint", value_name = "DIR")]
+    checkpoints: Vec<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -98,6 +106,9 @@ struct RenderArgs {
     /// Draw every N-th step.
     #[arg(long, default_value_t = 2)]
     stride: usize,
+    /// Play a trained run's policy instead of --method (on its own config unless --config).
+    #[arg(long, value_name = "DIR")]
+    checkpoint: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -128,6 +139,7 @@ fn main() -> ExitCode {
             BenchWhat::Sim(s) => bench::sim(s),
         },
         Command::CheckConfig(a) => check_config(a),
+        Command::Train(a) => train_cmd::train(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -139,11 +151,47 @@ fn main() -> ExitCode {
 }
 
 fn eval(a: EvalArgs) -> Result<()> {
-    let exps = Experiment::load_all(&a.configs)?;
-    let methods = if a.methods.is_empty() { Method::ALL.to_vec() } else { dedup(a.methods) };
+    let policies = a
+        .checkpoints
+        .iter()
+        .map(|dir| {
+            let (meta, tensors) = files::read_checkpoint(dir)?;
+            hsam_train::LoadedPolicy::new(meta, &tensors, tch::Device::Cpu).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let exps = if a.configs.is_empty() && !policies.is_empty() {
+        let mut v: Vec<Experiment> = Vec::new();
+        for p in &policies {
+            if !v.iter().any(|e| e.sim.name == p.meta.sim.name) {
+                v.push(Experiment {
+                    sim: p.meta.sim.clone(),
+                    baselines: Default::default(),
+                    policy: p.meta.policy.clone(),
+                    train: p.meta.train.clone(),
+                });
+            }
+        }
+        v
+    } else {
+        Experiment::load_all(&a.configs)?
+    };
+    let methods = if a.methods.is_empty() && policies.is_empty() { Method::ALL.to_vec() } else { dedup(a.methods) };
+    // Row keys of the learned methods: the method name, or name@dir when repeated.
+    let learned_keys: Vec<String> = policies
+        .iter()
+        .zip(&a.checkpoints)
+        .map(|(p, dir)| {
+            let name = p.meta.state.method.name();
+            if policies.iter().filter(|q| q.meta.state.method == p.meta.state.method).count() > 1 {
+                format!("{name}@{}", dir.display())
+            } else {
+                name.to_string()
+            }
+        })
+        .collect();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build().context("cannot start worker threads")?;
     let seeds = scenario_seeds(Split::Test, a.seed, a.episodes);
-    let total = (exps.len() * methods.len() * a.episodes) as u64;
+    let total = (exps.len() * (methods.len() + policies.len()) * a.episodes) as u64;
     let bar = if a.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
     bar.set_style(
         ProgressStyle::with_template("{prefix:>22} [{bar:30}] {pos}/{len} episodes, {per_sec}, eta {eta}")
@@ -159,9 +207,23 @@ fn eval(a: EvalArgs) -> Result<()> {
             summaries.push(Summary::of(m.name(), &exp.sim.name, &eps));
             rows.extend(eps.into_iter().map(|e| (m.name().to_string(), exp.sim.name.clone(), e)));
         }
+        for (p, key) in policies.iter().zip(&learned_keys) {
+            bar.set_prefix(format!("{key} {}", exp.sim.name));
+            let make = || hsam_train::LearnedController::new(&p.net, hsam_train::ActionMode::Deterministic, tch::Device::Cpu);
+            let eps = hsam_eval::evaluate_serial(&exp.sim, make, &seeds, &|| bar.inc(1))?;
+            summaries.push(Summary::of(key, &exp.sim.name, &eps));
+            rows.extend(eps.into_iter().map(|e| (key.clone(), exp.sim.name.clone(), e)));
+        }
     }
     bar.finish_and_clear();
-    let label = |name: &str| name.parse::<Method>().map_or_else(|_| name.to_string(), |m| m.label().to_string());
+    let label = |name: &str| {
+        let base = name.split('@').next().unwrap_or(name);
+        match (name.parse::<Method>(), base.parse::<hsam_policy::LearnedMethod>()) {
+            (Ok(m), _) => m.label().to_string(),
+            (_, Ok(l)) => name.replacen(base, l.label(), 1),
+            _ => name.to_string(),
+        }
+    };
     let md = report::markdown(&summaries, &label);
     println!("{md}");
     if let Some(dir) = &a.out {
@@ -189,13 +251,31 @@ fn dedup(mut v: Vec<Method>) -> Vec<Method> {
 }
 
 fn render(a: RenderArgs) -> Result<()> {
-    let exp = match &a.config {
-        Some(p) => Experiment::load(p)?,
-        None => Experiment::parse(files::SHIPPED[0].1, files::SHIPPED[0].0)?,
+    let policy = match &a.checkpoint {
+        Some(dir) => {
+            let (meta, tensors) = files::read_checkpoint(dir)?;
+            Some(hsam_train::LoadedPolicy::new(meta, &tensors, tch::Device::Cpu).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?)
+        }
+        None => None,
+    };
+    let exp = match (&a.config, &policy) {
+        (Some(p), _) => Experiment::load(p)?,
+        (None, Some(p)) => Experiment {
+            sim: p.meta.sim.clone(),
+            baselines: Default::default(),
+            policy: p.meta.policy.clone(),
+            train: p.meta.train.clone(),
+        },
+        (None, None) => Experiment::parse(files::SHIPPED[0].1, files::SHIPPED[0].0)?,
     };
     let seed = scenario_seed(Split::Test, a.seed, a.index);
-    let mut ctrl = a.method.build(&exp.baselines);
-    let (m, traj) = hsam_eval::record_episode(&exp.sim, &mut ctrl, seed)?;
+    let (name, (m, traj)) = match &policy {
+        Some(p) => {
+            let mut ctrl = hsam_train::LearnedController::new(&p.net, hsam_train::ActionMode::Deterministic, tch::Device::Cpu);
+            (p.meta.state.method.name().to_string(), hsam_eval::record_episode(&exp.sim, &mut ctrl, seed)?)
+        }
+        None => (a.method.name().to_string(), hsam_eval::record_episode(&exp.sim, &mut a.method.build(&exp.baselines), seed)?),
+    };
     let opts = hsam_render::RenderOptions { size: a.size, stride: a.stride, ..Default::default() };
     let gif = hsam_render::gif(&traj, &opts).with_context(|| format!("rendering {}", a.out.display()))?;
     write_atomic(&a.out, &gif)?;
@@ -203,7 +283,7 @@ fn render(a: RenderArgs) -> Result<()> {
     write_atomic(&svg_path, hsam_render::svg(&traj).as_bytes())?;
     println!(
         "{} on {} (scenario seed {seed}): {:?}, AS {:.0}, SS {:.1}, {:.1} s; wrote {} and {}",
-        a.method,
+        name,
         exp.sim.name,
         m.outcome,
         m.allocation_score,

@@ -13,4 +13,4 @@ pub mod value_norm;
 
 pub use config::{TrainConfig, TrainConfigError};
 pub use controller::{ActionMode, LearnedController};
-pub use trainer::{IterationStats, TrainError, TrainState, Trainer};
+pub use trainer::{CHECKPOINT_FORMAT, CheckpointMeta, IterationStats, LoadedPolicy, TrainError, TrainState, Trainer};

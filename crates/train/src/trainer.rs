@@ -648,3 +648,84 @@ fn chunk(idx: &[usize], k: usize, parts: usize) -> &[usize] {
     let n = idx.len();
     &idx[k * n / parts..(k + 1) * n / parts]
 }
+
+/// Checkpoint metadata (`checkpoint.json`); the tensors live beside it in
+/// `checkpoint.safetensors` (weights as `model.*`, Adam moments as `adam.*`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointMeta {
+    /// Format version of this file.
+    pub format: u32,
+    pub sim: SimConfig,
+    pub policy: PolicyConfig,
+    pub train: TrainConfig,
+    pub state: TrainState,
+}
+
+/// Current checkpoint format.
+pub const CHECKPOINT_FORMAT: u32 = 1;
+
+impl Trainer {
+    pub fn checkpoint_meta(&self) -> CheckpointMeta {
+        CheckpointMeta {
+            format: CHECKPOINT_FORMAT,
+            sim: self.sim.clone(),
+            policy: self.policy.clone(),
+            train: self.train.clone(),
+            state: self.state(),
+        }
+    }
+
+    /// A trainer that continues the run saved in (`meta`, `tensors`).
+    pub fn resume(meta: &CheckpointMeta, tensors: &[(String, Tensor)], device: Device) -> Result<Self, TrainError> {
+        if meta.format != CHECKPOINT_FORMAT {
+            return Err(TrainError::Checkpoint(format!("format {} is not the supported format {CHECKPOINT_FORMAT}", meta.format)));
+        }
+        let mut t = Self::new(meta.sim.clone(), meta.policy.clone(), meta.train.clone(), meta.state.method, meta.state.seed, device)?;
+        t.restore(&meta.state, tensors)?;
+        t.restart_episodes()?;
+        Ok(t)
+    }
+}
+
+/// A trained policy loaded for inference.
+pub struct LoadedPolicy {
+    pub vs: VarStore,
+    pub net: ActorCritic,
+    pub meta: CheckpointMeta,
+}
+
+impl LoadedPolicy {
+    /// Builds the network the checkpoint describes and loads its weights;
+    /// every mismatch is named.
+    pub fn new(meta: CheckpointMeta, tensors: &[(String, Tensor)], device: Device) -> Result<Self, TrainError> {
+        if meta.format != CHECKPOINT_FORMAT {
+            return Err(TrainError::Checkpoint(format!("format {} is not the supported format {CHECKPOINT_FORMAT}", meta.format)));
+        }
+        meta.sim.validate().map_err(|e| TrainError::Checkpoint(format!("its sim config: {e}")))?;
+        meta.policy.validate().map_err(|e| TrainError::Checkpoint(format!("its policy config: {e}")))?;
+        let layout = ObsLayout::new(&meta.sim);
+        let mut vs = VarStore::new(device);
+        let net = ActorCritic::new(&vs.root(), meta.state.method, &meta.policy, &layout, meta.sim.robots.v_pref);
+        vs.freeze();
+        let vars = vs.variables();
+        for (name, var) in &vars {
+            let key = format!("model.{name}");
+            let t = tensors
+                .iter()
+                .find(|(n, _)| *n == key)
+                .map(|(_, t)| t)
+                .ok_or_else(|| TrainError::Checkpoint(format!("weight `{name}` is missing (another method or config shape?)")))?;
+            if t.size() != var.size() {
+                return Err(TrainError::Checkpoint(format!(
+                    "weight `{name}` has shape {:?} in the checkpoint, {:?} for its config",
+                    t.size(),
+                    var.size()
+                )));
+            }
+            let mut v = var.shallow_clone();
+            tch::no_grad(|| v.copy_(t));
+        }
+        Ok(Self { vs, net, meta })
+    }
+}
