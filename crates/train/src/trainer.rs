@@ -280,6 +280,12 @@ impl Trainer {
             let mean = Self::to_vec(&out.local_mean)?;
             let log_std = Self::to_vec(&out.local_log_std)?;
             let (v_macro, v_local) = self.critic_values(&critics)?;
+            if mean.iter().chain(&log_std).chain(&v_local).any(|x| !x.is_finite()) || logits.iter().any(|x| x.is_nan()) {
+                return Err(TrainError::NonFinite {
+                    iteration: self.iteration,
+                    what: "policy or value output during the rollout".to_string(),
+                });
+            }
             let std = [log_std[0].exp(), log_std[1].exp()];
 
             let mut observations = observations.into_iter();
@@ -705,9 +711,8 @@ impl LoadedPolicy {
         meta.sim.validate().map_err(|e| TrainError::Checkpoint(format!("its sim config: {e}")))?;
         meta.policy.validate().map_err(|e| TrainError::Checkpoint(format!("its policy config: {e}")))?;
         let layout = ObsLayout::new(&meta.sim);
-        let mut vs = VarStore::new(device);
+        let vs = VarStore::new(device);
         let net = ActorCritic::new(&vs.root(), meta.state.method, &meta.policy, &layout, meta.sim.robots.v_pref);
-        vs.freeze();
         let vars = vs.variables();
         for (name, var) in &vars {
             let key = format!("model.{name}");

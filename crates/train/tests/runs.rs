@@ -1,0 +1,142 @@
+//! Reproducibility, resume and checkpoints of training runs.
+
+use hsam_policy::{LearnedMethod, ObsBatch, PolicyConfig};
+use hsam_sim::obs::{self, ObsLayout, Observation};
+use hsam_sim::{Env, SimConfig};
+use hsam_train::{IterationStats, LoadedPolicy, TrainConfig, TrainError, Trainer};
+use tch::{Device, Kind, Tensor};
+
+fn sim(pois: usize) -> SimConfig {
+    toml::from_str(&format!(
+        r#"
+        name = "small"
+        time_limit = 10.0
+        world = {{ size = 10.0 }}
+        robots = {{ count = 2, start_ring_radius = 3.0 }}
+        humans = {{ count = 2, circle_radius = 1.5 }}
+        pois = {{ count = {pois}, circle_margin = 0.5 }}
+        observation = {{ history = 2 }}
+        "#
+    ))
+    .unwrap()
+}
+
+fn small() -> (PolicyConfig, TrainConfig) {
+    (
+        PolicyConfig { d_model: 16, heads: 2, ffn: 32, hidden: 32, ..PolicyConfig::default() },
+        TrainConfig { num_envs: 2, num_steps: 24, num_minibatches: 2, update_epochs: 2, threads: 1, ..TrainConfig::default() },
+    )
+}
+
+fn trainer(method: LearnedMethod, seed: u64) -> Trainer {
+    let (p, t) = small();
+    Trainer::new(sim(3), p, t, method, seed, Device::Cpu).unwrap()
+}
+
+fn weights(t: &Trainer) -> Vec<(String, Vec<f32>)> {
+    t.tensors().into_iter().map(|(n, x)| (n, x.to_kind(Kind::Float).view([-1]).try_into().unwrap())).collect()
+}
+
+/// The stats without wall-clock fields, as text (NaN equals NaN).
+fn stats_without_timing(s: IterationStats) -> String {
+    format!("{:?}", IterationStats { sps: 0.0, rollout_s: 0.0, update_s: 0.0, ..s })
+}
+
+#[test]
+fn same_seed_gives_the_same_run() {
+    for method in LearnedMethod::ALL {
+        let (mut a, mut b) = (trainer(method, 3), trainer(method, 3));
+        for _ in 0..2 {
+            assert_eq!(stats_without_timing(a.iterate().unwrap()), stats_without_timing(b.iterate().unwrap()), "{method:?}");
+        }
+        assert_eq!(weights(&a), weights(&b));
+        let mut c = trainer(method, 4);
+        c.iterate().unwrap();
+        assert_ne!(weights(&a), weights(&c));
+    }
+}
+
+#[test]
+fn resume_continues_exactly_like_an_uninterrupted_run() {
+    let mut a = trainer(LearnedMethod::HyperSamarl, 5);
+    a.iterate().unwrap();
+    a.iterate().unwrap();
+    let meta = a.checkpoint_meta();
+    let saved: Vec<(String, Tensor)> = a.tensors().into_iter().map(|(n, t)| (n, t.copy())).collect();
+    a.restart_episodes().unwrap();
+    let next_a: Vec<String> = (0..2).map(|_| stats_without_timing(a.iterate().unwrap())).collect();
+
+    // Through JSON, as the CLI stores it.
+    let meta: hsam_train::CheckpointMeta = serde_json::from_str(&serde_json::to_string(&meta).unwrap()).unwrap();
+    let mut b = Trainer::resume(&meta, &saved, Device::Cpu).unwrap();
+    let next_b: Vec<String> = (0..2).map(|_| stats_without_timing(b.iterate().unwrap())).collect();
+    assert_eq!(next_a, next_b);
+    assert_eq!(weights(&a), weights(&b));
+}
+
+fn observations(cfg: &SimConfig) -> Vec<Observation> {
+    let env = Env::new(cfg.clone(), 11).unwrap();
+    let layout = ObsLayout::new(cfg);
+    (0..cfg.robots.count)
+        .map(|i| {
+            let mut o = Observation::new(&layout);
+            obs::observe_into(&env, &layout, i, &mut o);
+            o
+        })
+        .collect()
+}
+
+#[test]
+fn checkpoint_round_trip_gives_identical_actions() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("w.safetensors");
+    for method in LearnedMethod::ALL {
+        let mut t = trainer(method, 1);
+        t.iterate().unwrap();
+        Tensor::write_safetensors(&t.tensors(), &path).unwrap();
+        let loaded = LoadedPolicy::new(t.checkpoint_meta(), &Tensor::read_safetensors(&path).unwrap(), Device::Cpu).unwrap();
+        let cfg = sim(3);
+        let obs = observations(&cfg);
+        let layout = ObsLayout::new(&cfg);
+        let batch = ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &layout, Device::Cpu);
+        let a = tch::no_grad(|| t.net.actor(&batch));
+        let b = tch::no_grad(|| loaded.net.actor(&batch));
+        assert_eq!(
+            Vec::<f32>::try_from(a.macro_logits.view([-1])).unwrap(),
+            Vec::<f32>::try_from(b.macro_logits.view([-1])).unwrap(),
+            "{method:?}"
+        );
+        assert_eq!(Vec::<f32>::try_from(a.local_mean.view([-1])).unwrap(), Vec::<f32>::try_from(b.local_mean.view([-1])).unwrap());
+    }
+}
+
+#[test]
+fn checkpoints_of_another_method_or_shape_are_refused() {
+    let mut mlp = trainer(LearnedMethod::MlpSamarl, 1);
+    mlp.iterate().unwrap();
+    let hyper = trainer(LearnedMethod::HyperSamarl, 1);
+    // Another method's weights.
+    let err = LoadedPolicy::new(hyper.checkpoint_meta(), &mlp.tensors(), Device::Cpu).err().unwrap().to_string();
+    assert!(err.contains("missing") && err.contains("another method"), "{err}");
+    let mut resumed = trainer(LearnedMethod::HyperSamarl, 1);
+    let err = resumed.restore(&mlp.state(), &mlp.tensors()).err().unwrap().to_string();
+    assert!(err.contains("mlp-samarl"), "{err}");
+    // Same method, another config shape (4 POIs instead of 3).
+    let (p, tc) = small();
+    let other = Trainer::new(sim(4), p, tc, LearnedMethod::HyperSamarl, 1, Device::Cpu).unwrap();
+    let err = LoadedPolicy::new(hyper.checkpoint_meta(), &other.tensors(), Device::Cpu).err().unwrap().to_string();
+    assert!(err.contains("shape"), "{err}");
+}
+
+#[test]
+fn a_nan_stops_training_naming_the_iteration() {
+    let mut t = trainer(LearnedMethod::MlpSamarl, 2);
+    t.iterate().unwrap();
+    let state = t.state();
+    let poisoned: Vec<(String, Tensor)> = t.tensors().into_iter().map(|(n, x)| (n, x.copy().fill_(f64::NAN))).collect();
+    t.restore(&state, &poisoned).unwrap();
+    match t.iterate() {
+        Err(TrainError::NonFinite { iteration, .. }) => assert_eq!(iteration, 2),
+        other => panic!("expected a non-finite error, got {:?}", other.map(|s| s.iteration)),
+    }
+}
