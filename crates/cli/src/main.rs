@@ -35,6 +35,8 @@ enum Command {
     CheckConfig(CheckArgs),
     /// Train a learned method with MAPPO.
     Train(train_cmd::TrainArgs),
+    /// Draw learning curves of training runs (PNG and SVG).
+    Plot(train_cmd::PlotArgs),
 }
 
 fn episode_count(s: &str) -> Result<usize, String> {
@@ -140,6 +142,7 @@ fn main() -> ExitCode {
         },
         Command::CheckConfig(a) => check_config(a),
         Command::Train(a) => train_cmd::train(a),
+        Command::Plot(a) => train_cmd::plot(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

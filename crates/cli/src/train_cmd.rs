@@ -201,3 +201,84 @@ pub fn train(a: TrainArgs) -> Result<()> {
     eprintln!("{} on {}: {} env steps, {} iterations; wrote {}", t.method.name(), t.sim.name, t.env_steps, t.iteration, out.display());
     Ok(())
 }
+
+/// What `hsam plot` draws.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Metric {
+    MeanReturn,
+    ValAllocationScore,
+    ValSocialScore,
+    Entropy,
+    ApproxKl,
+    ExplainedVariance,
+    Sps,
+}
+
+impl Metric {
+    fn pick(self, r: &LogRow) -> Option<f64> {
+        match self {
+            Metric::MeanReturn => Some(r.mean_return),
+            Metric::ValAllocationScore => r.val_allocation_score,
+            Metric::ValSocialScore => r.val_social_score,
+            Metric::Entropy => Some(r.entropy),
+            Metric::ApproxKl => Some(r.approx_kl),
+            Metric::ExplainedVariance => Some(r.explained_variance),
+            Metric::Sps => Some(r.sps),
+        }
+    }
+    fn label(self) -> &'static str {
+        match self {
+            Metric::MeanReturn => "mean team return (last 100 episodes)",
+            Metric::ValAllocationScore => "validation allocation score",
+            Metric::ValSocialScore => "validation social score",
+            Metric::Entropy => "policy entropy",
+            Metric::ApproxKl => "approx. KL",
+            Metric::ExplainedVariance => "explained variance",
+            Metric::Sps => "env steps / s",
+        }
+    }
+}
+
+#[derive(Args)]
+pub struct PlotArgs {
+    /// Training run directories (train_log.csv, checkpoint.json); runs of one method form a band.
+    #[arg(required = true, value_name = "DIR")]
+    runs: Vec<PathBuf>,
+    #[arg(long, value_enum, default_value = "mean-return")]
+    metric: Metric,
+    /// Output PNG; the SVG is written beside it.
+    #[arg(long, default_value = "out/learning_curve.png")]
+    out: PathBuf,
+}
+
+pub fn plot(a: PlotArgs) -> Result<()> {
+    let mut curves: Vec<hsam_render::plot::Curve> = Vec::new();
+    for dir in &a.runs {
+        let rows = read_log(&dir.join("train_log.csv"), u64::MAX)?;
+        if rows.is_empty() {
+            bail!("{}: no training log rows", dir.join("train_log.csv").display());
+        }
+        let label = match read_checkpoint_meta(dir) {
+            Ok((method, config)) => format!("{} on {config}", method.label()),
+            Err(_) => dir.display().to_string(),
+        };
+        let run: Vec<(f64, f64)> = rows.iter().filter_map(|r| a.metric.pick(r).map(|v| (r.env_steps as f64, v))).collect();
+        match curves.iter_mut().find(|c| c.label == label) {
+            Some(c) => c.runs.push(run),
+            None => curves.push(hsam_render::plot::Curve { label, runs: vec![run] }),
+        }
+    }
+    let title = format!("Learning curves: {}", a.metric.label());
+    let png = hsam_render::plot::png(&curves, &title, a.metric.label(), (900, 560))?;
+    write_atomic(&a.out, &png)?;
+    let svg_path = a.out.with_extension("svg");
+    write_atomic(&svg_path, hsam_render::plot::svg(&curves, &title, a.metric.label(), (900, 560))?.as_bytes())?;
+    eprintln!("wrote {} and {}", a.out.display(), svg_path.display());
+    Ok(())
+}
+
+fn read_checkpoint_meta(dir: &std::path::Path) -> Result<(LearnedMethod, String)> {
+    let text = std::fs::read_to_string(dir.join("checkpoint.json"))?;
+    let meta: hsam_train::CheckpointMeta = serde_json::from_str(&text)?;
+    Ok((meta.state.method, meta.sim.name))
+}

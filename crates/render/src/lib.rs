@@ -3,6 +3,8 @@
 //! read-out) and an SVG of the whole trajectory. Returns bytes / strings; the
 //! CLI writes the files.
 
+pub mod plot;
+
 use hsam_eval::Trajectory;
 use hsam_sim::DVec2;
 use tiny_skia::{FillRule, Paint, PathBuilder, Pixmap, Rect, Stroke, Transform};

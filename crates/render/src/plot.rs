@@ -1,0 +1,135 @@
+//! Learning curves: one line per method (the mean over its runs) with a band
+//! (min to max over runs), as PNG bytes and as an SVG string.
+
+use plotters::prelude::*;
+
+/// One method's runs: each run a list of (env steps, value).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Curve {
+    pub label: String,
+    pub runs: Vec<Vec<(f64, f64)>>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("nothing to plot: no finite values")]
+    Empty,
+    #[error("drawing failed: {0}")]
+    Draw(String),
+    #[error("PNG encoding failed: {0}")]
+    Png(#[from] png::EncodingError),
+}
+
+const COLORS: [RGBColor; 6] = [RGBColor(40, 112, 200), RGBColor(210, 60, 50), RGBColor(60, 160, 80), RGBColor(140, 63, 194), RGBColor(240, 160, 30), RGBColor(27, 158, 158)];
+
+/// (x, mean, min, max) at each index shared by all runs of a curve.
+fn band(c: &Curve) -> Vec<(f64, f64, f64, f64)> {
+    let len = c.runs.iter().map(Vec::len).min().unwrap_or(0);
+    (0..len)
+        .filter_map(|i| {
+            let vals: Vec<f64> = c.runs.iter().map(|r| r[i].1).filter(|v| v.is_finite()).collect();
+            if vals.is_empty() {
+                return None;
+            }
+            let mean = vals.iter().sum::<f64>() / vals.len() as f64;
+            let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            Some((c.runs[0][i].0, mean, lo, hi))
+        })
+        .collect()
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, curves: &[Curve], title: &str, y_label: &str) -> Result<(), PlotError>
+where
+    DB::ErrorType: 'static,
+{
+    let bands: Vec<Vec<(f64, f64, f64, f64)>> = curves.iter().map(band).collect();
+    let pts = bands.iter().flatten();
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, _, lo, hi) in pts {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(lo);
+        y1 = y1.max(hi);
+    }
+    if !x0.is_finite() || !y0.is_finite() {
+        return Err(PlotError::Empty);
+    }
+    if x1 <= x0 {
+        x1 = x0 + 1.0;
+    }
+    let pad = ((y1 - y0) * 0.05).max(1e-3);
+    let e = |err: &dyn std::fmt::Display| PlotError::Draw(err.to_string());
+    root.fill(&WHITE).map_err(|x| e(&x))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+        .map_err(|x| e(&x))?;
+    chart.configure_mesh().x_desc("environment steps").y_desc(y_label).draw().map_err(|x| e(&x))?;
+    for (k, (c, b)) in curves.iter().zip(&bands).enumerate() {
+        let color = COLORS[k % COLORS.len()];
+        if c.runs.len() > 1 {
+            let poly: Vec<(f64, f64)> = b.iter().map(|p| (p.0, p.3)).chain(b.iter().rev().map(|p| (p.0, p.2))).collect();
+            chart.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.2).filled()))).map_err(|x| e(&x))?;
+        }
+        chart
+            .draw_series(LineSeries::new(b.iter().map(|p| (p.0, p.1)), color.stroke_width(2)))
+            .map_err(|x| e(&x))?
+            .label(format!("{} ({} run{})", c.label, c.runs.len(), if c.runs.len() == 1 { "" } else { "s" }))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|x| e(&x))?;
+    root.present().map_err(|x| e(&x))?;
+    Ok(())
+}
+
+fn register_font() {
+    // DejaVu Sans, shipped by the `dejavu` crate: no system fonts needed.
+    let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
+}
+
+/// The curves as a PNG image.
+pub fn png(curves: &[Curve], title: &str, y_label: &str, size: (u32, u32)) -> Result<Vec<u8>, PlotError> {
+    register_font();
+    let mut buf = vec![0u8; (size.0 * size.1 * 3) as usize];
+    draw(BitMapBackend::with_buffer(&mut buf, size).into_drawing_area(), curves, title, y_label)?;
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, size.0, size.1);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.write_header()?.write_image_data(&buf)?;
+    }
+    Ok(out)
+}
+
+/// The curves as an SVG document.
+pub fn svg(curves: &[Curve], title: &str, y_label: &str, size: (u32, u32)) -> Result<String, PlotError> {
+    register_font();
+    let mut s = String::new();
+    draw(SVGBackend::with_string(&mut s, size).into_drawing_area(), curves, title, y_label)?;
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn band_is_mean_min_max_over_runs() {
+        let c = Curve { label: "m".into(), runs: vec![vec![(0.0, 1.0), (10.0, 3.0)], vec![(0.0, 3.0), (10.0, 5.0), (20.0, 9.0)]] };
+        assert_eq!(band(&c), vec![(0.0, 2.0, 1.0, 3.0), (10.0, 4.0, 3.0, 5.0)]);
+    }
+
+    #[test]
+    fn png_and_svg_are_produced() {
+        let c = Curve { label: "m".into(), runs: vec![vec![(0.0, 1.0), (10.0, 3.0)]] };
+        let p = png(&[c.clone()], "t", "y", (320, 240)).unwrap();
+        assert_eq!(&p[1..4], b"PNG");
+        assert!(svg(&[c], "t", "y", (320, 240)).unwrap().contains("<svg"));
+        assert!(matches!(png(&[], "t", "y", (320, 240)), Err(PlotError::Empty)));
+    }
+}
