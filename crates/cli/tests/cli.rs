@@ -137,3 +137,71 @@ fn help_on_every_subcommand() {
         assert!(o.status.success() && !o.stdout.is_empty(), "{sub}");
     }
 }
+
+const SMALL_TRAIN: &str = "\n[policy]\nd_model = 16\nheads = 2\nffn = 32\nhidden = 32\n\n[train]\nnum_envs = 2\nnum_steps = 16\nnum_minibatches = 2\nupdate_epochs = 2\ncheckpoint_every = 1\nvalidate_every = 1\nvalidation_episodes = 2\nthreads = 1\n";
+
+#[test]
+fn smoke_train_resume_eval_render_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("tiny-train.toml");
+    std::fs::write(&cfg, format!("{GOOD}{SMALL_TRAIN}")).unwrap();
+    let run = dir.path().join("run");
+    let (c, r) = (cfg.to_str().unwrap(), run.to_str().unwrap());
+    let o = hsam(&["train", "--quiet", "--config", c, "--method", "hyper-samarl", "--seed", "3", "--steps", "64", "--out", r]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let log = std::fs::read_to_string(run.join("train_log.csv")).unwrap();
+    let header = log.lines().next().unwrap();
+    for col in [
+        "env_steps",
+        "mean_return",
+        "val_allocation_score",
+        "val_social_score",
+        "policy_loss",
+        "value_loss",
+        "entropy",
+        "approx_kl",
+        "clipfrac",
+        "explained_variance",
+        "sps",
+    ] {
+        assert!(header.split(',').any(|h| h == col), "{col} missing from {header}");
+    }
+    assert_eq!(log.lines().count(), 3, "{log}");
+    assert!(run.join("checkpoint.safetensors").exists() && run.join("checkpoint.json").exists());
+
+    let o = hsam(&["train", "--quiet", "--resume", r, "--steps", "96"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let log = std::fs::read_to_string(run.join("train_log.csv")).unwrap();
+    assert_eq!(log.lines().count(), 4, "{log}");
+
+    let o = hsam(&["eval", "--quiet", "--checkpoint", r, "--method", "greedy-orca", "--episodes", "2"]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(stdout.contains("| Hyper-SAMARL |") && stdout.contains("| Greedy-ORCA |"), "{stdout}");
+
+    let gif = dir.path().join("l.gif");
+    let o = hsam(&["render", "--checkpoint", r, "--size", "96", "--out", gif.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let png = dir.path().join("c.png");
+    let o = hsam(&["plot", r, "--metric", "val-allocation-score", "--out", png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+
+    // Bad checkpoints: corrupt JSON, truncated weights, another config shape.
+    let bad = dir.path().join("bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    std::fs::copy(run.join("checkpoint.safetensors"), bad.join("checkpoint.safetensors")).unwrap();
+    std::fs::write(bad.join("checkpoint.json"), "{\"format\": 1,").unwrap();
+    let o = hsam(&["eval", "--checkpoint", bad.to_str().unwrap(), "--episodes", "1"]);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("checkpoint.json") && !err.contains("panicked"), "{err}");
+    std::fs::copy(run.join("checkpoint.json"), bad.join("checkpoint.json")).unwrap();
+    let bytes = std::fs::read(run.join("checkpoint.safetensors")).unwrap();
+    std::fs::write(bad.join("checkpoint.safetensors"), &bytes[..bytes.len() / 2]).unwrap();
+    let o = hsam(&["eval", "--checkpoint", bad.to_str().unwrap(), "--episodes", "1"]);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("checkpoint.safetensors") && !err.contains("panicked"), "{err}");
+    let o = hsam(&["eval", "--checkpoint", r, "--config", "configs/3r5h10p.toml", "--episodes", "1"]);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("slots") && !err.contains("panicked"), "{err}");
+}

@@ -20,7 +20,14 @@ pub enum PlotError {
     Png(#[from] png::EncodingError),
 }
 
-const COLORS: [RGBColor; 6] = [RGBColor(40, 112, 200), RGBColor(210, 60, 50), RGBColor(60, 160, 80), RGBColor(140, 63, 194), RGBColor(240, 160, 30), RGBColor(27, 158, 158)];
+const COLORS: [RGBColor; 6] = [
+    RGBColor(40, 112, 200),
+    RGBColor(210, 60, 50),
+    RGBColor(60, 160, 80),
+    RGBColor(140, 63, 194),
+    RGBColor(240, 160, 30),
+    RGBColor(27, 158, 158),
+];
 
 /// (x, mean, min, max) at each index shared by all runs of a curve.
 fn band(c: &Curve) -> Vec<(f64, f64, f64, f64)> {
@@ -39,7 +46,12 @@ fn band(c: &Curve) -> Vec<(f64, f64, f64, f64)> {
         .collect()
 }
 
-fn draw<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, curves: &[Curve], title: &str, y_label: &str) -> Result<(), PlotError>
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    curves: &[Curve],
+    title: &str,
+    y_label: &str,
+) -> Result<(), PlotError>
 where
     DB::ErrorType: 'static,
 {
