@@ -139,7 +139,7 @@ mod tests {
     #[test]
     fn png_and_svg_are_produced() {
         let c = Curve { label: "m".into(), runs: vec![vec![(0.0, 1.0), (10.0, 3.0)]] };
-        let p = png(&[c.clone()], "t", "y", (320, 240)).unwrap();
+        let p = png(std::slice::from_ref(&c), "t", "y", (320, 240)).unwrap();
         assert_eq!(&p[1..4], b"PNG");
         assert!(svg(&[c], "t", "y", (320, 240)).unwrap().contains("<svg"));
         assert!(matches!(png(&[], "t", "y", (320, 240)), Err(PlotError::Empty)));
