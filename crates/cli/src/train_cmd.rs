@@ -177,7 +177,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             update_s: s.update_s,
         };
         let last = t.env_steps >= total;
-        if s.iteration % t.train.validate_every == 0 || last {
+        if s.iteration.is_multiple_of(t.train.validate_every) || last {
             let v = validate(&t, t.train.validation_episodes)?;
             row.val_allocation_score = Some(v.allocation_score.mean);
             row.val_social_score = Some(v.social_score.mean);
@@ -191,7 +191,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         ));
         rows.push(row);
         write_atomic(&log_path, csv_of(&rows)?.as_bytes())?;
-        if s.iteration % t.train.checkpoint_every == 0 || last {
+        if s.iteration.is_multiple_of(t.train.checkpoint_every) || last {
             write_checkpoint(&out, &t.checkpoint_meta(), &t.tensors())?;
             // Fresh episodes after every checkpoint: a resumed run continues identically.
             t.restart_episodes()?;
