@@ -111,3 +111,125 @@ pub fn sim(a: SimBenchArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[derive(Args)]
+pub struct WorkloadArgs {
+    /// libtorch threads.
+    #[arg(long, default_value_t = 2)]
+    threads: i32,
+    /// Timed training steps per batch size (10x as many inference calls).
+    #[arg(long, default_value_t = 20)]
+    iters: usize,
+    /// Print JSON (always one object; kept for symmetry with the other benches).
+    #[arg(long)]
+    json: bool,
+}
+
+/// `hsam bench workload`: shared/bench/torch_reference.py's workload on tch.
+pub fn workload(a: WorkloadArgs) -> Result<()> {
+    if a.threads < 1 || a.iters < 1 {
+        anyhow::bail!("--threads and --iters must be at least 1");
+    }
+    let r = hsam_train::workload::run(a.threads, a.iters)?;
+    println!("{}", serde_json::to_string(&r)?);
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct TrainBenchArgs {
+    /// Experiment file; default: the shipped 3r5h10p.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Training iterations timed per method and device (after one warm-up iteration).
+    #[arg(long, default_value_t = 2)]
+    iterations: u64,
+    /// libtorch threads.
+    #[arg(long, default_value_t = 2)]
+    threads: i32,
+    /// One JSON object per method and device.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct TrainBench {
+    device: String,
+    method: String,
+    env_steps_per_s: f64,
+    rollout_ms: f64,
+    update_ms: f64,
+    infer_ms: f64,
+    infer_batch: usize,
+}
+
+/// `hsam bench train`: whole training iterations, the update alone, and
+/// policy inference at the rollout batch size.
+pub fn train(a: TrainBenchArgs) -> Result<()> {
+    if a.iterations < 1 || a.threads < 1 {
+        anyhow::bail!("--iterations and --threads must be at least 1");
+    }
+    let mut exp = match &a.config {
+        Some(p) => Experiment::load(p)?,
+        None => Experiment::parse(crate::files::SHIPPED[0].1, crate::files::SHIPPED[0].0)?,
+    };
+    exp.train.threads = a.threads;
+    let mut devices = vec![tch::Device::Cpu];
+    if tch::Cuda::is_available() {
+        devices.push(tch::Device::Cuda(0));
+    }
+    if !a.json {
+        println!("| device | method | env-steps/s (whole iterations) | rollout ms | update ms | inference ms (batch) |");
+        println!("|---|---|---|---|---|---|");
+    }
+    for &device in &devices {
+        for method in hsam_policy::LearnedMethod::ALL {
+            let mut t = hsam_train::Trainer::new(exp.sim.clone(), exp.policy.clone(), exp.train.clone(), method, 0, device)?;
+            t.iterate()?;
+            let (mut steps, mut secs, mut roll, mut upd) = (0.0, 0.0, 0.0, 0.0);
+            for _ in 0..a.iterations {
+                let s = t.iterate()?;
+                steps += (exp.train.num_envs * exp.train.num_steps) as f64;
+                secs += s.rollout_s + s.update_s;
+                roll += s.rollout_s;
+                upd += s.update_s;
+            }
+            let n = a.iterations as f64;
+            // Inference at the rollout batch: every robot of every env.
+            let layout = ObsLayout::new(&exp.sim);
+            let batch_n = exp.train.num_envs * exp.sim.robots.count;
+            let env = Env::new(exp.sim.clone(), 1)?;
+            let obs: Vec<Observation> = (0..batch_n)
+                .map(|k| {
+                    let mut o = Observation::new(&layout);
+                    obs::observe_into(&env, &layout, k % exp.sim.robots.count, &mut o);
+                    o
+                })
+                .collect();
+            let calls = 30;
+            let start = Instant::now();
+            for _ in 0..calls {
+                let b = hsam_policy::ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &layout, device);
+                let out = tch::no_grad(|| t.net.actor(&b));
+                let _: Vec<f32> = out.local_mean.to_device(tch::Device::Cpu).view([-1]).try_into()?;
+            }
+            let r = TrainBench {
+                device: format!("{device:?}").to_lowercase(),
+                method: method.name().to_string(),
+                env_steps_per_s: steps / secs,
+                rollout_ms: 1e3 * roll / n,
+                update_ms: 1e3 * upd / n,
+                infer_ms: 1e3 * start.elapsed().as_secs_f64() / f64::from(calls),
+                infer_batch: batch_n,
+            };
+            if a.json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "| {} | {} | {:.0} | {:.0} | {:.0} | {:.2} ({}) |",
+                    r.device, r.method, r.env_steps_per_s, r.rollout_ms, r.update_ms, r.infer_ms, r.infer_batch
+                );
+            }
+        }
+    }
+    Ok(())
+}

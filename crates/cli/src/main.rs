@@ -123,6 +123,10 @@ struct BenchArgs {
 enum BenchWhat {
     /// Env-steps per second on one core (rta-orca), with and without observations.
     Sim(bench::SimBenchArgs),
+    /// Training throughput of the learned methods (3r5h10p by default), each available device.
+    Train(bench::TrainBenchArgs),
+    /// shared/bench/torch_reference.py's fixed workload on our stack (tch).
+    Workload(bench::WorkloadArgs),
 }
 
 #[derive(Args)]
@@ -139,6 +143,8 @@ fn main() -> ExitCode {
         Command::Render(a) => render(a),
         Command::Bench(a) => match a.what {
             BenchWhat::Sim(s) => bench::sim(s),
+            BenchWhat::Train(s) => bench::train(s),
+            BenchWhat::Workload(s) => bench::workload(s),
         },
         Command::CheckConfig(a) => check_config(a),
         Command::Train(a) => train_cmd::train(a),

@@ -10,6 +10,7 @@ pub mod gae;
 pub mod ppo;
 pub mod trainer;
 pub mod value_norm;
+pub mod workload;
 
 pub use config::{TrainConfig, TrainConfigError};
 pub use controller::{ActionMode, LearnedController};
