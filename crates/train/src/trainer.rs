@@ -602,33 +602,7 @@ impl Trainer {
         if state.method != self.method {
             return Err(TrainError::Checkpoint(format!("the checkpoint is of method {}, not {}", state.method.name(), self.method.name())));
         }
-        let mut vars = self.vs.variables();
-        for (name, var) in vars.iter_mut() {
-            let key = format!("model.{name}");
-            let t = tensors
-                .iter()
-                .find(|(n, _)| *n == key)
-                .map(|(_, t)| t)
-                .ok_or_else(|| TrainError::Checkpoint(format!("weight `{name}` is missing (another method or config shape?)")))?;
-            if t.size() != var.size() {
-                return Err(TrainError::Checkpoint(format!(
-                    "weight `{name}` has shape {:?} in the checkpoint, {:?} in this config",
-                    t.size(),
-                    var.size()
-                )));
-            }
-            tch::no_grad(|| var.copy_(t));
-        }
-        let extra = tensors
-            .iter()
-            .filter(|(n, _)| n.starts_with("model.") && !vars.contains_key(&n["model.".len()..]))
-            .map(|(n, _)| n.as_str())
-            .collect::<Vec<_>>();
-        if let Some(n) = extra.first() {
-            return Err(TrainError::Checkpoint(format!(
-                "the checkpoint has weight `{n}` that this model lacks (another method or config shape?)"
-            )));
-        }
+        load_weights(&self.vs, tensors)?;
         self.opt.load_state(tensors, state.adam_steps).map_err(TrainError::Checkpoint)?;
         self.iteration = state.iteration;
         self.env_steps = state.env_steps;
@@ -648,6 +622,35 @@ impl Trainer {
     pub fn restart_episodes(&mut self) -> Result<(), TrainError> {
         self.reset_envs()
     }
+}
+
+/// Copies the checkpoint's `model.*` tensors into `vs`, naming every
+/// missing, extra or mis-shaped weight.
+fn load_weights(vs: &VarStore, tensors: &[(String, Tensor)]) -> Result<(), TrainError> {
+    let vars = vs.variables();
+    for (name, var) in &vars {
+        let key = format!("model.{name}");
+        let t = tensors
+            .iter()
+            .find(|(n, _)| *n == key)
+            .map(|(_, t)| t)
+            .ok_or_else(|| TrainError::Checkpoint(format!("weight `{name}` is missing (another method or config shape?)")))?;
+        if t.size() != var.size() {
+            return Err(TrainError::Checkpoint(format!(
+                "weight `{name}` has shape {:?} in the checkpoint, {:?} for this config",
+                t.size(),
+                var.size()
+            )));
+        }
+        let mut v = var.shallow_clone();
+        tch::no_grad(|| v.copy_(t));
+    }
+    if let Some((n, _)) = tensors.iter().find(|(n, _)| n.strip_prefix("model.").is_some_and(|k| !vars.contains_key(k))) {
+        return Err(TrainError::Checkpoint(format!(
+            "the checkpoint has weight `{n}` that this model lacks (another method or config shape?)"
+        )));
+    }
+    Ok(())
 }
 
 fn chunk(idx: &[usize], k: usize, parts: usize) -> &[usize] {
@@ -713,24 +716,7 @@ impl LoadedPolicy {
         let layout = ObsLayout::new(&meta.sim);
         let vs = VarStore::new(device);
         let net = ActorCritic::new(&vs.root(), meta.state.method, &meta.policy, &layout, meta.sim.robots.v_pref);
-        let vars = vs.variables();
-        for (name, var) in &vars {
-            let key = format!("model.{name}");
-            let t = tensors
-                .iter()
-                .find(|(n, _)| *n == key)
-                .map(|(_, t)| t)
-                .ok_or_else(|| TrainError::Checkpoint(format!("weight `{name}` is missing (another method or config shape?)")))?;
-            if t.size() != var.size() {
-                return Err(TrainError::Checkpoint(format!(
-                    "weight `{name}` has shape {:?} in the checkpoint, {:?} for its config",
-                    t.size(),
-                    var.size()
-                )));
-            }
-            let mut v = var.shallow_clone();
-            tch::no_grad(|| v.copy_(t));
-        }
+        load_weights(&vs, tensors)?;
         Ok(Self { vs, net, meta })
     }
 }
