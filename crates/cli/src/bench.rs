@@ -174,7 +174,7 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
     };
     exp.train.threads = a.threads;
     let mut devices = vec![tch::Device::Cpu];
-    if tch::Cuda::is_available() {
+    if crate::train_cmd::load_libtorch_cuda().is_ok() && tch::Cuda::is_available() {
         devices.push(tch::Device::Cuda(0));
     }
     if !a.json {

@@ -20,12 +20,37 @@ pub enum DeviceArg {
     Cuda,
 }
 
+/// The build links libtorch's CPU libraries only (scripts/with-libtorch), so
+/// CUDA support has to be loaded at run time: `libtorch_cuda.so` from the
+/// library path (on a GPU machine: its own PyTorch 2.11.0's `torch/lib`).
+pub fn load_libtorch_cuda() -> Result<()> {
+    let name = c"libtorch_cuda.so";
+    // SAFETY: dlopen with a valid NUL-terminated name; the handle is kept
+    // for the life of the process (never closed), as libtorch expects.
+    let handle = unsafe { libc::dlopen(name.as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL) };
+    if handle.is_null() {
+        // SAFETY: dlerror returns a thread-local C string or null.
+        let why = unsafe {
+            let e = libc::dlerror();
+            if e.is_null() { "unknown error".to_string() } else { std::ffi::CStr::from_ptr(e).to_string_lossy().into_owned() }
+        };
+        bail!("--device cuda: cannot load libtorch_cuda.so ({why}); put a PyTorch 2.11.0 torch/lib with CUDA on LD_LIBRARY_PATH");
+    }
+    Ok(())
+}
+
 impl DeviceArg {
     pub fn device(self) -> Result<Device> {
         match self {
             DeviceArg::Cpu => Ok(Device::Cpu),
-            DeviceArg::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-            DeviceArg::Cuda => bail!("--device cuda: no CUDA device is available to libtorch on this machine"),
+            DeviceArg::Cuda => {
+                load_libtorch_cuda()?;
+                if tch::Cuda::is_available() {
+                    Ok(Device::Cuda(0))
+                } else {
+                    bail!("--device cuda: libtorch_cuda.so loaded, but libtorch sees no CUDA device on this machine")
+                }
+            }
         }
     }
 }
