@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use hsam_baselines::BaselineConfig;
 use hsam_policy::PolicyConfig;
 use hsam_sim::{Env, SimConfig};
-use hsam_train::{CheckpointMeta, TrainConfig};
+use hsam_train::{CheckpointMeta, LoadedPolicy, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 /// The shipped paper configurations, embedded so that the defaults work from
@@ -44,6 +44,11 @@ impl Experiment {
         exp.train.validate().map_err(|e| anyhow::anyhow!("{origin}: train.{e}"))?;
         Env::new(exp.sim.clone(), 0).map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
         Ok(exp)
+    }
+
+    /// The experiment a checkpoint was trained on (classical planners at their defaults).
+    pub fn of_checkpoint(meta: &CheckpointMeta) -> Self {
+        Self { sim: meta.sim.clone(), baselines: BaselineConfig::default(), policy: meta.policy.clone(), train: meta.train.clone() }
     }
 
     pub fn load(path: &Path) -> Result<Self> {
@@ -103,13 +108,24 @@ pub fn write_checkpoint(dir: &Path, meta: &CheckpointMeta, tensors: &[(String, t
     write_atomic(&json, serde_json::to_string_pretty(meta)?.as_bytes())
 }
 
+/// Reads a checkpoint's metadata (`DIR/checkpoint.json`); errors name the file.
+pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta> {
+    let (_, json) = checkpoint_paths(dir);
+    let text = std::fs::read_to_string(&json).with_context(|| format!("cannot read checkpoint metadata {}", json.display()))?;
+    serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: not valid checkpoint metadata: {e}", json.display()))
+}
+
 /// Reads a checkpoint; errors name the file and what is wrong with it.
 pub fn read_checkpoint(dir: &Path) -> Result<(CheckpointMeta, Vec<(String, tch::Tensor)>)> {
-    let (weights, json) = checkpoint_paths(dir);
-    let text = std::fs::read_to_string(&json).with_context(|| format!("cannot read checkpoint metadata {}", json.display()))?;
-    let meta: CheckpointMeta =
-        serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: not valid checkpoint metadata: {e}", json.display()))?;
+    let meta = read_checkpoint_meta(dir)?;
+    let (weights, _) = checkpoint_paths(dir);
     let tensors = tch::Tensor::read_safetensors(&weights)
         .map_err(|e| anyhow::anyhow!("{}: not a readable safetensors file: {e}", weights.display()))?;
     Ok((meta, tensors))
+}
+
+/// A trained policy from a run directory, for inference on the CPU.
+pub fn load_policy(dir: &Path) -> Result<LoadedPolicy> {
+    let (meta, tensors) = read_checkpoint(dir)?;
+    LoadedPolicy::new(meta, &tensors, tch::Device::Cpu).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))
 }

@@ -160,24 +160,12 @@ fn main() -> ExitCode {
 }
 
 fn eval(a: EvalArgs) -> Result<()> {
-    let policies = a
-        .checkpoints
-        .iter()
-        .map(|dir| {
-            let (meta, tensors) = files::read_checkpoint(dir)?;
-            hsam_train::LoadedPolicy::new(meta, &tensors, tch::Device::Cpu).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let policies = a.checkpoints.iter().map(|dir| files::load_policy(dir)).collect::<Result<Vec<_>>>()?;
     let exps = if a.configs.is_empty() && !policies.is_empty() {
         let mut v: Vec<Experiment> = Vec::new();
         for p in &policies {
             if !v.iter().any(|e| e.sim.name == p.meta.sim.name) {
-                v.push(Experiment {
-                    sim: p.meta.sim.clone(),
-                    baselines: Default::default(),
-                    policy: p.meta.policy.clone(),
-                    train: p.meta.train.clone(),
-                });
+                v.push(Experiment::of_checkpoint(&p.meta));
             }
         }
         v
@@ -260,21 +248,10 @@ fn dedup(mut v: Vec<Method>) -> Vec<Method> {
 }
 
 fn render(a: RenderArgs) -> Result<()> {
-    let policy = match &a.checkpoint {
-        Some(dir) => {
-            let (meta, tensors) = files::read_checkpoint(dir)?;
-            Some(hsam_train::LoadedPolicy::new(meta, &tensors, tch::Device::Cpu).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?)
-        }
-        None => None,
-    };
+    let policy = a.checkpoint.as_deref().map(files::load_policy).transpose()?;
     let exp = match (&a.config, &policy) {
         (Some(p), _) => Experiment::load(p)?,
-        (None, Some(p)) => Experiment {
-            sim: p.meta.sim.clone(),
-            baselines: Default::default(),
-            policy: p.meta.policy.clone(),
-            train: p.meta.train.clone(),
-        },
+        (None, Some(p)) => Experiment::of_checkpoint(&p.meta),
         (None, None) => Experiment::parse(files::SHIPPED[0].1, files::SHIPPED[0].0)?,
     };
     let seed = scenario_seed(Split::Test, a.seed, a.index);

@@ -12,7 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tch::Device;
 
-use crate::files::{Experiment, read_checkpoint, write_atomic, write_checkpoint};
+use crate::files::{Experiment, read_checkpoint, read_checkpoint_meta, write_atomic, write_checkpoint};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum DeviceArg {
@@ -284,7 +284,7 @@ pub fn plot(a: PlotArgs) -> Result<()> {
             bail!("{}: no training log rows", dir.join("train_log.csv").display());
         }
         let label = match read_checkpoint_meta(dir) {
-            Ok((method, config)) => format!("{} on {config}", method.label()),
+            Ok(meta) => format!("{} on {}", meta.state.method.label(), meta.sim.name),
             Err(_) => dir.display().to_string(),
         };
         let run: Vec<(f64, f64)> = rows.iter().filter_map(|r| a.metric.pick(r).map(|v| (r.env_steps as f64, v))).collect();
@@ -300,10 +300,4 @@ pub fn plot(a: PlotArgs) -> Result<()> {
     write_atomic(&svg_path, hsam_render::plot::svg(&curves, &title, a.metric.label(), (900, 560))?.as_bytes())?;
     eprintln!("wrote {} and {}", a.out.display(), svg_path.display());
     Ok(())
-}
-
-fn read_checkpoint_meta(dir: &std::path::Path) -> Result<(LearnedMethod, String)> {
-    let text = std::fs::read_to_string(dir.join("checkpoint.json"))?;
-    let meta: hsam_train::CheckpointMeta = serde_json::from_str(&text)?;
-    Ok((meta.state.method, meta.sim.name))
 }
