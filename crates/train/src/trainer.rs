@@ -244,22 +244,35 @@ impl Trainer {
         Ok((Self::to_vec(&m)?, Self::to_vec(&l)?))
     }
 
+    /// Critic inputs of every robot of `env`.
+    fn critic_inputs(&self, env: &Env) -> Vec<Vec<f32>> {
+        let mut state = Vec::new();
+        obs::global_state_into(env, &self.layout, &mut state);
+        (0..env.robots().len())
+            .map(|i| {
+                let mut c = Vec::with_capacity(critic_input_len(&self.layout));
+                critic_input_into(&state, i, &self.layout, &mut c);
+                c
+            })
+            .collect()
+    }
+
+    /// Critic inputs of every robot of every env, in (env, robot) order.
+    fn all_critic_inputs(&self) -> Vec<Vec<f32>> {
+        self.slots.iter().flat_map(|slot| self.critic_inputs(&slot.env)).collect()
+    }
+
+    /// Observations and critic inputs of every robot of every env, in (env, robot) order.
     fn observe_all(&self) -> (Vec<Observation>, Vec<Vec<f32>>) {
         let mut observations = Vec::new();
-        let mut critics = Vec::new();
-        let mut state = Vec::new();
         for slot in &self.slots {
-            obs::global_state_into(&slot.env, &self.layout, &mut state);
             for i in 0..slot.env.robots().len() {
                 let mut o = Observation::new(&self.layout);
                 obs::observe_into(&slot.env, &self.layout, i, &mut o);
                 observations.push(o);
-                let mut c = Vec::with_capacity(critic_input_len(&self.layout));
-                critic_input_into(&state, i, &self.layout, &mut c);
-                critics.push(c);
             }
         }
-        (observations, critics)
+        (observations, self.all_critic_inputs())
     }
 
     /// One rollout and one PPO update.
@@ -355,20 +368,7 @@ impl Trainer {
                 if !(outcome.terminated || outcome.truncated) {
                     continue;
                 }
-                let finals = if outcome.truncated {
-                    let mut state = Vec::new();
-                    obs::global_state_into(&self.slots[e].env, &self.layout, &mut state);
-                    let inputs: Vec<Vec<f32>> = (0..n)
-                        .map(|i| {
-                            let mut c = Vec::new();
-                            critic_input_into(&state, i, &self.layout, &mut c);
-                            c
-                        })
-                        .collect();
-                    Some(self.critic_values(&inputs)?)
-                } else {
-                    None
-                };
+                let finals = if outcome.truncated { Some(self.critic_values(&self.critic_inputs(&self.slots[e].env))?) } else { None };
                 let (ln, mn) = (self.local_norm.clone(), self.macro_norm.clone());
                 let slot = &mut self.slots[e];
                 for i in 0..n {
@@ -401,8 +401,7 @@ impl Trainer {
         let rollout_s = start.elapsed().as_secs_f64();
 
         // ---- 2.–3. Advantages and returns -----------------------------------
-        let (_, critics_now) = self.observe_all();
-        let (_, v_local_now) = self.critic_values(&critics_now)?;
+        let (_, v_local_now) = self.critic_values(&self.all_critic_inputs())?;
         let lambda = self.train.gae_lambda as f32;
         let mut local: Vec<LocalSample> = Vec::new();
         let mut local_adv = Vec::new();
