@@ -9,7 +9,7 @@ use hsam_sim::{Action, Controller, ControllerError, DVec2, Env, SimConfig, SimEr
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-pub use metrics::{EpisodeMetrics, MetricsFold, Outcome, Stat, Summary};
+pub use metrics::{CollisionKinds, EpisodeMetrics, MetricsFold, Outcome, Stat, Summary};
 
 /// Which family of scenario seeds: the three never overlap.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

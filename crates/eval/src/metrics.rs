@@ -16,9 +16,12 @@
 //!   (d_disc − d) / d_disc, d clipped to [0, d_disc].
 //! - C ∈ {0, 1}: whether the episode had any collision.
 //!
+//! Collisions are also counted by kind (pedestrian, robot, obstacle): a
+//! robot–robot collision is one event per robot involved.
+//!
 //! Allocation score AS = 100 · (POIs visited) / (POIs total).
 
-use hsam_sim::{Env, Event, StepOutcome};
+use hsam_sim::{Collider, Env, Event, StepOutcome};
 use serde::{Deserialize, Serialize};
 
 /// How an episode ended.
@@ -44,6 +47,8 @@ pub struct EpisodeMetrics {
     pub discomfort_frequency: f64,
     pub discomfort_severity: f64,
     pub collisions: u32,
+    /// Collision events with a pedestrian, another robot, an obstacle.
+    pub collisions_by_kind: CollisionKinds,
     /// Episode duration (s).
     pub time: f64,
     /// Mean distance driven per robot (m).
@@ -55,6 +60,14 @@ pub struct EpisodeMetrics {
     pub team_return: f64,
 }
 
+/// Collision events of one episode, by what the robot hit.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CollisionKinds {
+    pub human: u32,
+    pub robot: u32,
+    pub obstacle: u32,
+}
+
 /// Accumulates one episode's metrics from its step outcomes.
 #[derive(Clone, Debug)]
 pub struct MetricsFold {
@@ -64,6 +77,7 @@ pub struct MetricsFold {
     intrusions: u64,
     severity_sum: f64,
     collisions: u32,
+    kinds: CollisionKinds,
     min_dist: f64,
     reward_sum: f64,
     any_collision: bool,
@@ -77,6 +91,7 @@ impl MetricsFold {
             intrusions: 0,
             severity_sum: 0.0,
             collisions: 0,
+            kinds: CollisionKinds::default(),
             min_dist: f64::INFINITY,
             reward_sum: 0.0,
             any_collision: false,
@@ -89,8 +104,13 @@ impl MetricsFold {
         for e in &step.events {
             match *e {
                 Event::PoiVisited { robot, poi } => self.visits[robot].push((env.time(), poi)),
-                Event::Collision { .. } => {
+                Event::Collision { with, .. } => {
                     self.collisions += 1;
+                    match with {
+                        Collider::Human(_) => self.kinds.human += 1,
+                        Collider::Robot(_) => self.kinds.robot += 1,
+                        Collider::Obstacle => self.kinds.obstacle += 1,
+                    }
                     self.any_collision = true;
                 }
                 _ => {}
@@ -151,6 +171,7 @@ impl MetricsFold {
             discomfort_frequency,
             discomfort_severity,
             collisions: self.collisions,
+            collisions_by_kind: self.kinds,
             time: env.time(),
             path_length: env.robots().iter().map(|r| r.path_length).sum::<f64>() / env.robots().len() as f64,
             min_human_distance: self.min_dist.is_finite().then_some(self.min_dist),
@@ -212,6 +233,12 @@ pub struct Summary {
     pub discomfort_severity: Stat,
     pub success_rate: Stat,
     pub collision_rate: Stat,
+    /// Share of episodes with a collision with a pedestrian (any outcome).
+    pub collision_rate_human: Stat,
+    /// Share of episodes with a robot–robot collision (any outcome).
+    pub collision_rate_robot: Stat,
+    /// Share of episodes with an obstacle collision (any outcome).
+    pub collision_rate_obstacle: Stat,
     pub timeout_rate: Stat,
     pub time: Stat,
     pub path_length: Stat,
@@ -234,6 +261,9 @@ impl Summary {
             discomfort_severity: s(&|e| e.discomfort_severity),
             success_rate: rate(Outcome::Success),
             collision_rate: rate(Outcome::Collision),
+            collision_rate_human: s(&|e| f64::from(u8::from(e.collisions_by_kind.human > 0))),
+            collision_rate_robot: s(&|e| f64::from(u8::from(e.collisions_by_kind.robot > 0))),
+            collision_rate_obstacle: s(&|e| f64::from(u8::from(e.collisions_by_kind.obstacle > 0))),
             timeout_rate: rate(Outcome::Timeout),
             time: s(&|e| e.time),
             path_length: s(&|e| e.path_length),
@@ -243,7 +273,7 @@ impl Summary {
     }
 
     /// (name, stat) for every aggregate, in report order.
-    pub fn stats(&self) -> [(&'static str, Stat); 12] {
+    pub fn stats(&self) -> [(&'static str, Stat); 15] {
         [
             ("allocation_score", self.allocation_score),
             ("social_score", self.social_score),
@@ -252,6 +282,9 @@ impl Summary {
             ("discomfort_severity", self.discomfort_severity),
             ("success_rate", self.success_rate),
             ("collision_rate", self.collision_rate),
+            ("collision_rate_human", self.collision_rate_human),
+            ("collision_rate_robot", self.collision_rate_robot),
+            ("collision_rate_obstacle", self.collision_rate_obstacle),
             ("timeout_rate", self.timeout_rate),
             ("time", self.time),
             ("path_length", self.path_length),

@@ -57,15 +57,15 @@ pub fn markdown(summaries: &[Summary], labels: &dyn Fn(&str) -> String) -> Strin
         let _ = writeln!(out, "\n### {c}: all metrics\n");
         let _ = writeln!(
             out,
-            "| Method | AS | SS | TE | DF | DS | success | collision | timeout | time (s) | path (m) | min dist (m) | return |"
+            "| Method | AS | SS | TE | DF | DS | success | collision | coll. ped. | coll. robot | coll. obst. | timeout | time (s) | path (m) | min dist (m) | return |"
         );
-        let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
         for m in &methods {
             if let Some(s) = find(m, c) {
                 let st = s.stats();
                 let _ = write!(out, "| {} |", labels(m));
                 for (i, (_, v)) in st.iter().enumerate() {
-                    let digits = if (2..=7).contains(&i) || i == 10 { 3 } else { 1 };
+                    let digits = if (2..=10).contains(&i) || i == 13 { 3 } else { 1 };
                     let _ = write!(out, " {} |", cell(v, digits));
                 }
                 let _ = writeln!(out);
@@ -113,6 +113,9 @@ pub fn episodes_csv(rows: &[(String, String, EpisodeMetrics)]) -> Result<String,
         "discomfort_frequency",
         "discomfort_severity",
         "collisions",
+        "collisions_human",
+        "collisions_robot",
+        "collisions_obstacle",
         "time",
         "path_length",
         "min_human_distance",
@@ -130,6 +133,9 @@ pub fn episodes_csv(rows: &[(String, String, EpisodeMetrics)]) -> Result<String,
             e.discomfort_frequency.to_string(),
             e.discomfort_severity.to_string(),
             e.collisions.to_string(),
+            e.collisions_by_kind.human.to_string(),
+            e.collisions_by_kind.robot.to_string(),
+            e.collisions_by_kind.obstacle.to_string(),
             e.time.to_string(),
             e.path_length.to_string(),
             e.min_human_distance.map_or_else(String::new, |d| d.to_string()),

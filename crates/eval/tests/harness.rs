@@ -104,6 +104,7 @@ fn standing_in_a_pedestrians_way_is_a_collision() {
     let m = run_episode(&mut env, &mut Fixed(DVec2::ZERO), 0, None).unwrap();
     assert_eq!(m.outcome, Outcome::Collision);
     assert_eq!(m.collisions, 1);
+    assert_eq!(m.collisions_by_kind, hsam_eval::CollisionKinds { human: 1, robot: 0, obstacle: 0 });
     assert_eq!((m.allocation_score, m.social_score), (0.0, 0.0));
     // 3.4 m to close at 1 m/s: 14 steps, the last one the collision.
     assert_eq!(m.time, 3.5);

@@ -178,6 +178,29 @@ pub struct RewardConfig {
     /// κ_t of the time penalty κ_t · t, t the elapsed episode time (s).
     #[serde(default = "d_time_penalty")]
     pub time_penalty: f64,
+    /// Who pays for a collision that ends the episode (`on_collision = "terminate"`).
+    #[serde(default)]
+    pub collision_sharing: CollisionSharing,
+}
+
+/// Who pays for a collision that ends the episode.
+///
+/// The paper's table gives −100 to the robot that collided; read literally,
+/// a collision then *saves* its teammates the −100 time-limit penalty and
+/// the growing time penalty, and costs the collider no more than a timeout:
+/// policies learn to crash. `Team` closes that loophole while keeping the
+/// paper's weights: the episode ends with POIs left, so every robot gets the
+/// `timeout` case, plus `collision`, plus the time penalty κ_t · t of every
+/// step left until the time limit. A collision therefore pays less than
+/// standing still until the time limit (by `collision`), for every robot.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollisionSharing {
+    /// Every robot: collision + timeout + κ_t · Σ t over the steps left (our default).
+    #[default]
+    Team,
+    /// Only the colliding robot gets `collision`; the others their usual case (the paper, literally).
+    Collider,
 }
 
 /// Observation layout for learned policies.
@@ -309,6 +332,7 @@ impl Default for RewardConfig {
             discomfort_floor: d_discomfort_floor(),
             progress_weight: d_progress_weight(),
             time_penalty: d_time_penalty(),
+            collision_sharing: CollisionSharing::default(),
         }
     }
 }

@@ -17,7 +17,7 @@ use glam::DVec2;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::{CollisionRule, SimConfig};
+use crate::config::{CollisionRule, CollisionSharing, SimConfig};
 use crate::controller::Action;
 use crate::event::{Collider, Event};
 use crate::geom::{dist_sq_point_segment, segment_distance, swept_distance};
@@ -392,6 +392,10 @@ impl Env {
 
         // 6. Reward.
         let progress: Vec<f64> = (0..self.robots.len()).map(|i| prev_dist[i] - self.target_distance_of(i, self.robots[i].target)).collect();
+        let collided = out.events.iter().any(|e| matches!(e, Event::Collision { .. }));
+        let ends_by_collision = collided && self.cfg.on_collision == CollisionRule::Terminate;
+        let team_end = (ends_by_collision && self.cfg.reward.collision_sharing == CollisionSharing::Team)
+            .then(|| reward::team_collision_penalty(&self.cfg.reward, self.step, self.cfg.max_steps(), dt));
         reward::per_robot_into(
             &self.cfg.reward,
             self.robots.len(),
@@ -399,12 +403,12 @@ impl Env {
             &out.min_human_distance,
             &progress,
             self.time(),
+            team_end,
             &mut out.rewards,
         );
 
         // 7. Episode end, decisions, history.
         let all_visited = out.events.iter().any(|e| matches!(e, Event::AllVisited));
-        let collided = out.events.iter().any(|e| matches!(e, Event::Collision { .. }));
         out.terminated = all_visited || (collided && self.cfg.on_collision == CollisionRule::Terminate);
         out.truncated = !out.terminated && self.step >= self.cfg.max_steps();
         self.done = out.terminated || out.truncated;

@@ -12,12 +12,28 @@
 //!
 //! Δd_goal is the decrease of the distance to the robot's target during the
 //! step (0 without a target), t the elapsed episode time after the step.
+//!
+//! Under `collision_sharing = "team"` a collision that ends the episode
+//! gives every robot [`team_collision_penalty`] instead of its case (only
+//! "every POI visited" still wins); see [`crate::config::CollisionSharing`].
 
 use crate::config::RewardConfig;
 use crate::event::Event;
 
+/// What every robot gets when a collision ends the episode after step
+/// `step` (1-based) of `max_steps` under `collision_sharing = "team"`:
+/// `collision + timeout − κ_t · Σ_{s = step+1}^{max_steps} s · dt`.
+pub fn team_collision_penalty(w: &RewardConfig, step: u32, max_steps: u32, dt: f64) -> f64 {
+    let tri = |k: u32| f64::from(k) * (f64::from(k) + 1.0) / 2.0;
+    let rest = if max_steps > step { tri(max_steps) - tri(step) } else { 0.0 };
+    w.collision + w.timeout - w.time_penalty * dt * rest
+}
+
 /// Rewards of `n` robots for one step. `min_human_distance` and `progress`
-/// have one entry per robot; `time` is the episode time after the step.
+/// have one entry per robot; `time` is the episode time after the step;
+/// `team_end` is [`team_collision_penalty`] when a collision ends the
+/// episode under team sharing, `None` otherwise.
+#[allow(clippy::too_many_arguments)]
 pub fn per_robot_into(
     w: &RewardConfig,
     n: usize,
@@ -25,6 +41,7 @@ pub fn per_robot_into(
     min_human_distance: &[f64],
     progress: &[f64],
     time: f64,
+    team_end: Option<f64>,
     out: &mut Vec<f64>,
 ) {
     let all_visited = events.iter().any(|e| matches!(e, Event::AllVisited));
@@ -36,6 +53,8 @@ pub fn per_robot_into(
         let d = min_human_distance[i];
         if all_visited {
             w.all_visited
+        } else if let Some(p) = team_end {
+            p
         } else if reached {
             w.poi_reached
         } else if collided {
@@ -57,7 +76,7 @@ mod tests {
 
     fn r(events: &[Event], d: f64, progress: f64, time: f64) -> f64 {
         let mut out = Vec::new();
-        per_robot_into(&RewardConfig::default(), 1, events, &[d], &[progress], time, &mut out);
+        per_robot_into(&RewardConfig::default(), 1, events, &[d], &[progress], time, None, &mut out);
         out[0]
     }
 
@@ -91,6 +110,19 @@ mod tests {
         assert_eq!(r(&[], 0.4, 0.2, 3.0), -2.5);
         assert_eq!(r(&[], 0.45, 0.2, 3.0), -1.0 / 0.45);
         assert_eq!(r(&[], 0.1, 0.2, 3.0), -5.0);
+    }
+
+    #[test]
+    fn team_penalty_is_collision_timeout_and_the_time_penalty_left() {
+        let w = RewardConfig::default();
+        // 4 steps of 0.25 s; a collision at step 2 leaves steps 3 and 4 (t = 0.75, 1.0).
+        let p = team_collision_penalty(&w, 2, 4, 0.25);
+        assert!((p - (-100.0 - 100.0 - 0.001 * (0.75 + 1.0))).abs() < 1e-12);
+        assert_eq!(team_collision_penalty(&w, 4, 4, 0.25), -200.0);
+        let mut out = Vec::new();
+        let ev = [Event::Collision { robot: 1, with: Collider::Human(0) }, Event::PoiVisited { robot: 0, poi: 1 }];
+        per_robot_into(&w, 2, &ev, &[FAR, -0.1], &[0.2, 0.2], 0.5, Some(p), &mut out);
+        assert_eq!(out, vec![p, p]);
     }
 
     #[test]

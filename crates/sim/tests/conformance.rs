@@ -90,12 +90,22 @@ fn check_step(env: &Env, out: &StepOutcome) {
     if out.truncated {
         assert!(timeout && env.step_count() == env.config().max_steps());
     }
+    let any_collision = out.events.iter().any(|e| matches!(e, Event::Collision { .. }));
+    let team_end = any_collision
+        && env.config().on_collision == hsam_sim::CollisionRule::Terminate
+        && w.collision_sharing == hsam_sim::CollisionSharing::Team;
     for (i, &r) in out.rewards.iter().enumerate() {
         assert!(r.is_finite());
         let reached = out.events.iter().any(|e| matches!(e, Event::PoiVisited { robot, .. } if *robot == i));
         let collided = out.events.iter().any(|e| matches!(e, Event::Collision { robot, .. } if *robot == i));
         if all {
             assert_eq!(r, w.all_visited);
+        } else if team_end {
+            // Every robot pays for the episode-ending collision: collision + timeout + the time penalty left.
+            assert!(out.terminated);
+            let p = hsam_sim::reward::team_collision_penalty(w, env.step_count(), env.config().max_steps(), env.config().time_step);
+            assert_eq!(r, p);
+            assert!(r <= w.collision + w.timeout);
         } else if reached {
             assert_eq!(r, w.poi_reached);
         } else if collided {

@@ -1,6 +1,7 @@
 //! One test per reward case, on hand-made scenarios stepped through the env.
 
-use hsam_sim::{Action, DVec2, Env, Event, Scenario, SimConfig};
+use hsam_sim::reward::team_collision_penalty;
+use hsam_sim::{Action, CollisionSharing, DVec2, Env, Event, Scenario, SimConfig};
 
 fn config(robots: usize, humans: usize, pois: usize, time_limit: f64) -> SimConfig {
     let text = format!(
@@ -66,10 +67,60 @@ fn collision_between_robots() {
     let mut env = Env::from_scenario(cfg, &scenario(&[(-1.0, 0.0), (1.0, 0.0)], &[], &[(10.0, 10.0), (-10.0, 10.0)]), 0).unwrap();
     let outs = run(&mut env, &[DVec2::new(1.0, 0.0), DVec2::new(-1.0, 0.0)], &[0, 1]);
     let last = outs.last().unwrap();
-    assert_eq!(last.rewards, vec![-100.0, -100.0]);
+    // Team sharing (the default): collision + timeout + the time penalty of steps 4..=400.
+    let rest: f64 = (4..=400).map(|s| 0.001 * 0.25 * f64::from(s)).sum();
+    for r in &last.rewards {
+        assert!((r - (-200.0 - rest)).abs() < 1e-9, "{r}");
+    }
     assert!(last.terminated && !last.truncated);
     // Surfaces touch when centres are 0.6 m apart: after 0.7 m each, step 3.
     assert_eq!(outs.len(), 3);
+}
+
+/// Returns of both robots over an episode where robot 1 stands in a
+/// pedestrian's way (`dodge = false`: collision at 3.5 s) or steps aside.
+fn teammate_episode(sharing: CollisionSharing, dodge: bool) -> (Vec<f64>, bool) {
+    let mut cfg = config(2, 1, 2, 10.0);
+    cfg.reward.collision_sharing = sharing;
+    let sc = scenario(&[(-10.0, 10.0), (0.0, 0.0)], &[((4.0, 0.0), (-100.0, 0.0))], &[(30.0, 10.0), (30.0, 0.0)]);
+    let mut env = Env::from_scenario(cfg, &sc, 0).unwrap();
+    let mut returns = vec![0.0; 2];
+    let mut collided = false;
+    while !env.is_done() {
+        let mut a = Action::zeros(2);
+        for i in env.needs_decision().collect::<Vec<_>>() {
+            a.targets[i] = Some(i);
+        }
+        if dodge && env.step_count() < 6 {
+            a.velocities[1] = DVec2::new(0.0, -1.0);
+        }
+        let out = env.step(&a).unwrap();
+        collided |= out.events.iter().any(|e| matches!(e, Event::Collision { .. }));
+        for (r, x) in returns.iter_mut().zip(&out.rewards) {
+            *r += x;
+        }
+    }
+    (returns, collided)
+}
+
+#[test]
+fn a_collision_never_pays_better_than_going_on() {
+    let (crash, c1) = teammate_episode(CollisionSharing::Team, false);
+    let (go_on, c2) = teammate_episode(CollisionSharing::Team, true);
+    assert!(c1 && !c2);
+    // Neither the idle teammate nor the collider gains from the collision,
+    // although going on ends in the −100 time-limit case.
+    assert!(crash[0] < go_on[0] && crash[1] < go_on[1], "crash {crash:?} vs going on {go_on:?}");
+    assert!(go_on[0] < -100.0);
+    // Read literally (collider only), the teammate's return rises by the
+    // time-limit penalty it is spared: the loophole that team sharing closes.
+    let (crash, _) = teammate_episode(CollisionSharing::Collider, false);
+    let (go_on, _) = teammate_episode(CollisionSharing::Collider, true);
+    assert!(crash[0] > go_on[0] + 90.0, "collider-only: {crash:?} vs {go_on:?}");
+    assert!(
+        (crash[1] - go_on[1]).abs() < 10.0,
+        "the collider pays about what a timeout costs (plus the discomfort before the hit): {crash:?} vs {go_on:?}"
+    );
 }
 
 #[test]
@@ -83,7 +134,12 @@ fn collision_with_pedestrian_found_by_the_swept_check() {
     assert_eq!(outs.len(), 1);
     assert!(matches!(outs[0].events[0], Event::Collision { robot: 0, with: hsam_sim::Collider::Human(0) }));
     assert!(env.robots()[0].position.distance(env.humans()[0].position) > 0.6, "end states alone show no collision");
-    assert_eq!(outs[0].rewards[0], -100.0);
+    assert_eq!(outs[0].rewards[0], team_collision_penalty(&env.config().reward, 1, 100, 1.0));
+    let mut cfg = config(1, 1, 1, 100.0);
+    cfg.time_step = 1.0;
+    cfg.reward.collision_sharing = CollisionSharing::Collider;
+    let mut env = Env::from_scenario(cfg, &scenario(&[(-0.5, 0.0)], &[((0.7, 0.0), (-100.0, 0.0))], &[(20.0, 20.0)]), 0).unwrap();
+    assert_eq!(run(&mut env, &[DVec2::new(1.0, 0.0)], &[0])[0].rewards[0], -100.0);
 }
 
 #[test]
