@@ -80,9 +80,29 @@ struct EvalArgs {
     /// on each checkpoint's own config.
     #[arg(long = "checkpoint", value_name = "DIR")]
     checkpoints: Vec<PathBuf>,
+    /// Which scenarios: `test` (reported results) or `validation` (for
+    /// choosing hyper-parameters; never choose them on test scenarios).
+    #[arg(long, value_enum, default_value = "test")]
+    split: SplitArg,
+    /// Also evaluate each Hyper-SAMARL / RTA-SAMARL checkpoint with a part
+    /// removed at inference (`hypergraph`: G* zeroed, the heads read X_ST
+    /// alone) and print the drop in AS and SS.
+    #[arg(long, value_enum)]
+    ablate: Option<Ablation>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum SplitArg {
+    Test,
+    Validation,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Ablation {
+    Hypergraph,
 }
 
 #[derive(Args)]
@@ -160,7 +180,7 @@ fn main() -> ExitCode {
 }
 
 fn eval(a: EvalArgs) -> Result<()> {
-    let policies = a.checkpoints.iter().map(|dir| files::load_policy(dir)).collect::<Result<Vec<_>>>()?;
+    let mut policies = a.checkpoints.iter().map(|dir| files::load_policy(dir)).collect::<Result<Vec<_>>>()?;
     let exps = if a.configs.is_empty() && !policies.is_empty() {
         let mut v: Vec<Experiment> = Vec::new();
         for p in &policies {
@@ -187,8 +207,16 @@ fn eval(a: EvalArgs) -> Result<()> {
         })
         .collect();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build().context("cannot start worker threads")?;
-    let seeds = scenario_seeds(Split::Test, a.seed, a.episodes);
-    let total = (exps.len() * (methods.len() + policies.len()) * a.episodes) as u64;
+    let split = match a.split {
+        SplitArg::Test => Split::Test,
+        SplitArg::Validation => Split::Validation,
+    };
+    let seeds = scenario_seeds(split, a.seed, a.episodes);
+    let passes = |p: &hsam_train::LoadedPolicy| {
+        if a.ablate == Some(Ablation::Hypergraph) && p.meta.state.method != hsam_policy::LearnedMethod::MlpSamarl { 2 } else { 1 }
+    };
+    let learned_passes: usize = policies.iter().map(passes).sum();
+    let total = (exps.len() * (methods.len() + learned_passes) * a.episodes) as u64;
     let bar = if a.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
     bar.set_style(
         ProgressStyle::with_template("{prefix:>22} [{bar:30}] {pos}/{len} episodes, {per_sec}, eta {eta}")
@@ -204,24 +232,58 @@ fn eval(a: EvalArgs) -> Result<()> {
             summaries.push(Summary::of(m.name(), &exp.sim.name, &eps));
             rows.extend(eps.into_iter().map(|e| (m.name().to_string(), exp.sim.name.clone(), e)));
         }
-        for (p, key) in policies.iter().zip(&learned_keys) {
-            bar.set_prefix(format!("{key} {}", exp.sim.name));
-            let make = || hsam_train::LearnedController::new(&p.net, hsam_train::ActionMode::Deterministic, tch::Device::Cpu);
-            let eps = hsam_eval::evaluate_serial(&exp.sim, make, &seeds, &|| bar.inc(1))?;
-            summaries.push(Summary::of(key, &exp.sim.name, &eps));
-            rows.extend(eps.into_iter().map(|e| (key.clone(), exp.sim.name.clone(), e)));
+        for (p, key) in policies.iter_mut().zip(&learned_keys) {
+            for pass in 0..passes(p) {
+                p.net.ablate_hypergraph = pass == 1;
+                let key = if pass == 1 { format!("{key} (no G*)") } else { key.clone() };
+                bar.set_prefix(format!("{key} {}", exp.sim.name));
+                let net = &p.net;
+                let make = || hsam_train::LearnedController::new(net, hsam_train::ActionMode::Deterministic, tch::Device::Cpu);
+                let eps = hsam_eval::evaluate_serial(&exp.sim, make, &seeds, &|| bar.inc(1))?;
+                summaries.push(Summary::of(&key, &exp.sim.name, &eps));
+                rows.extend(eps.into_iter().map(|e| (key.clone(), exp.sim.name.clone(), e)));
+            }
+            p.net.ablate_hypergraph = false;
         }
     }
+    let ablation_lines: Vec<String> = summaries
+        .iter()
+        .filter_map(|ab| {
+            let base = ab.method.strip_suffix(" (no G*)")?;
+            let full = summaries.iter().find(|s| s.method == base && s.config == ab.config)?;
+            Some(format!(
+                "Ablation on {}: {base} without G* loses {:.1} AS ({:.1} → {:.1}) and {:.1} SS ({:.1} → {:.1}), same {} scenarios.",
+                ab.config,
+                full.allocation_score.mean - ab.allocation_score.mean,
+                full.allocation_score.mean,
+                ab.allocation_score.mean,
+                full.social_score.mean - ab.social_score.mean,
+                full.social_score.mean,
+                ab.social_score.mean,
+                ab.episodes
+            ))
+        })
+        .collect();
     bar.finish_and_clear();
     let label = |name: &str| {
         let base = name.split('@').next().unwrap_or(name);
         match (name.parse::<Method>(), base.parse::<hsam_policy::LearnedMethod>()) {
             (Ok(m), _) => m.label().to_string(),
             (_, Ok(l)) => name.replacen(base, l.label(), 1),
+            _ if base.ends_with(" (no G*)") => match base.trim_end_matches(" (no G*)").parse::<hsam_policy::LearnedMethod>() {
+                Ok(l) => format!("{} without G*", l.label()),
+                Err(_) => name.to_string(),
+            },
             _ => name.to_string(),
         }
     };
-    let md = report::markdown(&summaries, &label);
+    let mut md = report::markdown(&summaries, &label);
+    if split == Split::Validation {
+        md.push_str("\nScenarios: the validation split (for choosing hyper-parameters), not the test split.\n");
+    }
+    for line in &ablation_lines {
+        md.push_str(&format!("\n{line}\n"));
+    }
     println!("{md}");
     if let Some(dir) = &a.out {
         let header = format!("# hsam eval\n\nCommand: `hsam eval {}`\n\n", std::env::args().skip(2).collect::<Vec<_>>().join(" "));

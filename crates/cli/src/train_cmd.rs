@@ -80,29 +80,106 @@ pub struct TrainArgs {
     /// libtorch threads (overrides [train] threads).
     #[arg(long)]
     threads: Option<i32>,
+    /// How the networks start: `scratch` (the paper's recipe) or
+    /// `imitate:METHOD` (behaviour cloning of a classical method, e.g.
+    /// imitate:greedy-orca, then MAPPO); not with --resume.
+    #[arg(long, value_parser = parse_init, default_value = "scratch", conflicts_with = "resume")]
+    init: Init,
+    /// Demonstration episodes for --init imitate:METHOD (overrides [train.imitation] episodes).
+    #[arg(long)]
+    demos: Option<usize>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
 }
 
-/// One row of train_log.csv.
+/// How a fresh run's networks start.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Init {
+    Scratch,
+    Imitate(hsam_baselines::Method),
+}
+
+fn parse_init(s: &str) -> Result<Init, String> {
+    match s.split_once(':') {
+        None if s == "scratch" => Ok(Init::Scratch),
+        Some(("imitate", m)) => m.parse().map(Init::Imitate).map_err(|e| format!("{e}")),
+        _ => Err(format!("expected `scratch` or `imitate:METHOD` (e.g. imitate:greedy-orca), got `{s}`")),
+    }
+}
+
+/// One row of train_log.csv: the local level's PPO diagnostics under their
+/// CleanRL names, the macro level's with a `macro_` prefix. Columns added
+/// after the first logs (Option, empty when absent) keep old logs readable.
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct LogRow {
     pub iteration: u64,
     pub env_steps: u64,
     pub episodes: u64,
+    #[serde(default)]
+    pub episodes_ended: Option<u64>,
     pub mean_return: f64,
     pub val_allocation_score: Option<f64>,
     pub val_social_score: Option<f64>,
+    #[serde(default)]
+    pub local_std: Option<f64>,
     pub policy_loss: f64,
     pub value_loss: f64,
     pub entropy: f64,
     pub approx_kl: f64,
     pub clipfrac: f64,
     pub explained_variance: f64,
+    #[serde(default)]
+    pub macro_policy_loss: Option<f64>,
+    #[serde(default)]
+    pub macro_value_loss: Option<f64>,
+    #[serde(default)]
+    pub macro_entropy: Option<f64>,
+    #[serde(default)]
+    pub macro_approx_kl: Option<f64>,
+    #[serde(default)]
+    pub macro_clipfrac: Option<f64>,
+    #[serde(default)]
+    pub macro_explained_variance: Option<f64>,
+    #[serde(default)]
+    pub macro_samples: Option<usize>,
     pub sps: f64,
     pub rollout_s: f64,
     pub update_s: f64,
+}
+
+impl LogRow {
+    pub fn of(s: &IterationStats) -> Self {
+        let m = &s.macro_level;
+        let has_macro = s.macro_samples > 0;
+        let opt = |v: f64| has_macro.then_some(v);
+        Self {
+            iteration: s.iteration,
+            env_steps: s.env_steps,
+            episodes: s.episodes,
+            episodes_ended: Some(s.episodes_ended),
+            mean_return: s.mean_return,
+            val_allocation_score: None,
+            val_social_score: None,
+            local_std: Some(s.local_std),
+            policy_loss: s.local.policy_loss,
+            value_loss: s.local.value_loss,
+            entropy: s.local.entropy,
+            approx_kl: s.local.approx_kl,
+            clipfrac: s.local.clipfrac,
+            explained_variance: s.local.explained_variance,
+            macro_policy_loss: opt(m.policy_loss),
+            macro_value_loss: opt(m.value_loss),
+            macro_entropy: opt(m.entropy),
+            macro_approx_kl: opt(m.approx_kl),
+            macro_clipfrac: opt(m.clipfrac),
+            macro_explained_variance: opt(m.explained_variance),
+            macro_samples: Some(s.macro_samples),
+            sps: s.sps,
+            rollout_s: s.rollout_s,
+            update_s: s.update_s,
+        }
+    }
 }
 
 fn csv_of(rows: &[LogRow]) -> Result<String> {
@@ -148,7 +225,34 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 bail!("--config, --method and --out are required without --resume");
             };
             let exp = Experiment::load(config)?;
-            (Trainer::new(exp.sim, exp.policy, exp.train, method, a.seed, device)?, out.clone())
+            let baselines = exp.baselines.clone();
+            let mut t = Trainer::new(exp.sim, exp.policy, exp.train, method, a.seed, device)?;
+            if let Init::Imitate(demonstrator) = a.init {
+                if let Some(n) = a.demos {
+                    if n == 0 {
+                        bail!("--demos: expected at least 1 episode, got 0");
+                    }
+                    t.train.imitation.episodes = n;
+                }
+                let cfg = t.train.imitation.clone();
+                if !a.quiet {
+                    eprintln!("imitation: {} demonstration episodes of {} ...", cfg.episodes, demonstrator.name());
+                }
+                let demos = hsam_train::imitate::collect(&t.sim, &baselines, demonstrator, a.seed, cfg.episodes, t.train.gamma)?;
+                let report = t.imitate(&demos, &cfg)?;
+                eprintln!(
+                    "imitation of {}: {} robot-steps, {} epochs, held-out macro agreement {:.3}, velocity error {:.3} m/s, critic EV {:.3} ({:.0} s)",
+                    report.demonstrator,
+                    report.robot_steps,
+                    report.epochs,
+                    report.macro_agreement,
+                    report.local_velocity_error,
+                    report.local_explained_variance,
+                    report.seconds
+                );
+                t.imitation = Some(report);
+            }
+            (t, out.clone())
         }
     };
     if let Some(n) = a.threads {
@@ -184,23 +288,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             }
             Err(e) => return Err(e.into()),
         };
-        let mut row = LogRow {
-            iteration: s.iteration,
-            env_steps: s.env_steps,
-            episodes: s.episodes,
-            mean_return: s.mean_return,
-            val_allocation_score: None,
-            val_social_score: None,
-            policy_loss: s.policy_loss,
-            value_loss: s.value_loss,
-            entropy: s.entropy,
-            approx_kl: s.approx_kl,
-            clipfrac: s.clipfrac,
-            explained_variance: s.explained_variance,
-            sps: s.sps,
-            rollout_s: s.rollout_s,
-            update_s: s.update_s,
-        };
+        let mut row = LogRow::of(&s);
         let last = t.env_steps >= total;
         if s.iteration.is_multiple_of(t.train.validate_every) || last {
             let v = validate(&t, t.train.validation_episodes)?;
@@ -236,6 +324,8 @@ pub enum Metric {
     Entropy,
     ApproxKl,
     ExplainedVariance,
+    MacroExplainedVariance,
+    LocalStd,
     Sps,
 }
 
@@ -248,6 +338,8 @@ impl Metric {
             Metric::Entropy => Some(r.entropy),
             Metric::ApproxKl => Some(r.approx_kl),
             Metric::ExplainedVariance => Some(r.explained_variance),
+            Metric::MacroExplainedVariance => r.macro_explained_variance,
+            Metric::LocalStd => r.local_std,
             Metric::Sps => Some(r.sps),
         }
     }
@@ -258,7 +350,9 @@ impl Metric {
             Metric::ValSocialScore => "validation social score",
             Metric::Entropy => "policy entropy",
             Metric::ApproxKl => "approx. KL",
-            Metric::ExplainedVariance => "explained variance",
+            Metric::ExplainedVariance => "explained variance (local critic)",
+            Metric::MacroExplainedVariance => "explained variance (macro critic)",
+            Metric::LocalStd => "local-action std (m/s)",
             Metric::Sps => "env steps / s",
         }
     }

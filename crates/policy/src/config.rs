@@ -72,9 +72,15 @@ pub struct PolicyConfig {
     /// Hidden width of MLPs: heads, critics, the MLP-SAMARL encoder.
     #[serde(default = "d_hidden")]
     pub hidden: i64,
-    /// Initial log standard deviation of the local-action Gaussian.
+    /// Initial log standard deviation of the local-action Gaussian (−1: 0.37 m/s).
     #[serde(default = "d_log_std")]
     pub init_log_std: f64,
+    /// Lower bound of the local log-std (−3: 0.05 m/s).
+    #[serde(default = "d_log_std_min")]
+    pub log_std_min: f64,
+    /// Upper bound of the local log-std (−0.5: 0.61 m/s); noise beyond is clipped away by the env.
+    #[serde(default = "d_log_std_max")]
+    pub log_std_max: f64,
     #[serde(default)]
     pub hypergraph: HypergraphConfig,
     #[serde(default)]
@@ -127,6 +133,12 @@ fn d_hidden() -> i64 {
     128
 }
 fn d_log_std() -> f64 {
+    -1.0
+}
+fn d_log_std_min() -> f64 {
+    -3.0
+}
+fn d_log_std_max() -> f64 {
     -0.5
 }
 fn d_k() -> i64 {
@@ -170,6 +182,8 @@ impl Default for PolicyConfig {
             temporal_layers: d_one(),
             hidden: d_hidden(),
             init_log_std: d_log_std(),
+            log_std_min: d_log_std_min(),
+            log_std_max: d_log_std_max(),
             hypergraph: HypergraphConfig::default(),
             diffusion: DiffusionConfig::default(),
         }
@@ -201,6 +215,16 @@ impl PolicyConfig {
         }
         if !self.init_log_std.is_finite() {
             return e("init_log_std", "a finite number", &self.init_log_std);
+        }
+        if !(self.log_std_min.is_finite() && self.log_std_max.is_finite() && self.log_std_min <= self.log_std_max) {
+            return e(
+                "log_std_max",
+                "finite bounds with log_std_min <= log_std_max",
+                &format!("[{}, {}]", self.log_std_min, self.log_std_max),
+            );
+        }
+        if !(self.log_std_min..=self.log_std_max).contains(&self.init_log_std) {
+            return e("init_log_std", "a value within [log_std_min, log_std_max]", &self.init_log_std);
         }
         if self.hypergraph.k < 1 {
             return e("hypergraph.k", "at least 1 neighbour", &self.hypergraph.k);

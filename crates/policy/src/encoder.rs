@@ -14,6 +14,7 @@ use tch::{Kind, Tensor};
 
 use crate::batch::ObsBatch;
 use crate::config::PolicyConfig;
+use crate::features::{HUMAN_WIDTH, POI_WIDTH, Scaled};
 
 const MASKED: f64 = -1e9;
 
@@ -42,6 +43,22 @@ impl MultiHead {
             o: linear(vs / "o", d, d, g),
             heads,
         }
+    }
+
+    /// The attention weights that [`MultiHead::forward`] applies, written
+    /// out (diagnostics and tests; the forward uses the fused kernel).
+    ///
+    /// # Shapes
+    /// as `forward` → `[B, heads, Lq, Lk]`.
+    pub fn weights(&self, query: &Tensor, context: &Tensor, key_valid: &Tensor) -> Tensor {
+        let (b, lq, d) = query.size3().unwrap_or((0, 0, 0));
+        let lk = context.size()[1];
+        let dh = d / self.heads;
+        let split = |x: Tensor, l: i64| x.view([b, l, self.heads, dh]).transpose(1, 2);
+        let q = split(self.q.forward(query), lq);
+        let k = split(self.k.forward(context), lk);
+        let bias = key_valid.logical_not().to_kind(Kind::Float).multiply_scalar(MASKED).view([b, 1, 1, lk]);
+        (q.matmul(&k.transpose(-2, -1)) / (dh as f64).sqrt() + bias).softmax(-1, Kind::Float)
     }
 
     /// # Shapes
@@ -82,6 +99,11 @@ impl Block {
         }
     }
 
+    /// Attention weights of this block's attention (see [`MultiHead::weights`]).
+    pub fn attention_weights(&self, x: &Tensor, valid: &Tensor) -> Tensor {
+        self.attn.weights(x, x, valid)
+    }
+
     /// # Shapes
     /// `x`: `[B, L, d]`, `valid`: `[B, L]` → `[B, L, d]` (masked rows zero).
     pub fn forward(&self, x: &Tensor, valid: &Tensor) -> Tensor {
@@ -112,8 +134,8 @@ impl SpatialTemporal {
         let g = 2f64.sqrt();
         Self {
             embed_robot: linear(vs / "embed_robot", robot_features, d, g),
-            embed_human: linear(vs / "embed_human", hsam_sim::obs::HUMAN_FEATURES as i64, d, g),
-            embed_poi: linear(vs / "embed_poi", hsam_sim::obs::POI_FEATURES as i64, d, g),
+            embed_human: linear(vs / "embed_human", HUMAN_WIDTH, d, g),
+            embed_poi: linear(vs / "embed_poi", POI_WIDTH, d, g),
             frame_embedding: vs.var("frame_embedding", &[history, d], nn::Init::Randn { mean: 0.0, stdev: 0.02 }),
             spatial: (0..cfg.spatial_layers).map(|i| Block::new(&(vs / format!("spatial{i}")), d, cfg.heads, cfg.ffn)).collect(),
             temporal: (0..cfg.temporal_layers).map(|i| Block::new(&(vs / format!("temporal{i}")), d, cfg.heads, cfg.ffn)).collect(),
@@ -124,23 +146,40 @@ impl SpatialTemporal {
         }
     }
 
-    /// # Shapes
-    /// batch (see [`ObsBatch`]) → X_ST `[B, N, d]` with N = R + M + P, rows
-    /// of entities invalid in the current frame zero.
-    pub fn forward(&self, batch: &ObsBatch) -> Tensor {
-        let size = batch.robots.size();
+    /// Tokens `[B, H, N, d]` and their validity `[B, H, N]`.
+    fn tokens(&self, batch: &ObsBatch, x: &Scaled) -> (Tensor, Tensor) {
+        let size = x.robots.size();
         let (b, h) = (size[0], size[1]);
-        let p = batch.pois.size()[1];
-        // Tokens [B, H, N, d]; POIs are static and repeated over frames.
-        let pois = self.embed_poi.forward(&batch.pois).unsqueeze(1).expand([b, h, p, -1], false);
-        let tokens = Tensor::cat(&[self.embed_robot.forward(&batch.robots), self.embed_human.forward(&batch.humans), pois], 2);
+        let p = x.pois.size()[1];
+        // POIs are static and repeated over frames.
+        let pois = self.embed_poi.forward(&x.pois).unsqueeze(1).expand([b, h, p, -1], false);
+        let tokens = Tensor::cat(&[self.embed_robot.forward(&x.robots), self.embed_human.forward(&x.humans), pois], 2);
         let d = tokens.size()[3];
-        let n = tokens.size()[2];
         let tokens = tokens + self.frame_embedding.view([1, h, 1, d]);
         let valid = Tensor::cat(
             &[batch.robot_mask.shallow_clone(), batch.human_mask.shallow_clone(), batch.poi_mask.unsqueeze(1).expand([b, h, p], false)],
             2,
         );
+        (tokens, valid)
+    }
+
+    /// The first spatial block's attention weights at the current frame:
+    /// `[B, heads, N, N]` (queries × keys) and the key validity `[B, N]`.
+    pub fn first_spatial_attention(&self, batch: &ObsBatch, x: &Scaled) -> Option<(Tensor, Tensor)> {
+        let (tokens, valid) = self.tokens(batch, x);
+        let h = tokens.size()[1];
+        let (now, valid_now) = (tokens.select(1, h - 1), valid.select(1, h - 1));
+        self.spatial.first().map(|blk| (blk.attention_weights(&now, &valid_now), valid_now))
+    }
+
+    /// # Shapes
+    /// batch (masks, see [`ObsBatch`]) and its scaled features `x` → X_ST
+    /// `[B, N, d]` with N = R + M + P, rows of entities invalid in the
+    /// current frame zero.
+    pub fn forward(&self, batch: &ObsBatch, x: &Scaled) -> Tensor {
+        let (tokens, valid) = self.tokens(batch, x);
+        let size = tokens.size();
+        let (b, h, n, d) = (size[0], size[1], size[2], size[3]);
 
         // Spatial: across entities, per frame.
         let mut xs = tokens.reshape([b * h, n, d]);

@@ -12,9 +12,11 @@ pub mod batch;
 pub mod config;
 pub mod diffusion;
 pub mod encoder;
+pub mod features;
 pub mod hypergraph;
 pub mod model;
 
 pub use batch::ObsBatch;
 pub use config::{DiffusionConfig, HypergraphConfig, LearnedMethod, PolicyConfig, PolicyConfigError};
-pub use model::{ActorCritic, ActorOutput, critic_input_into, critic_input_len};
+pub use features::InputScales;
+pub use model::{ActorCritic, ActorOutput, Diagnostics, critic_input_into, critic_input_len};

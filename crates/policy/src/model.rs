@@ -3,9 +3,17 @@
 //! - Macro-action actor: a masked categorical over POIs per robot (visited
 //!   and padded POIs masked); robots carry one-hot identity features, so a
 //!   shared policy can split the work.
-//! - Local-action actor: a Gaussian velocity with state-independent log-std
-//!   (the env clips samples to v_pref).
-//! - Centralized critics (macro and local) on the global state.
+//! - Local-action actor: a Gaussian velocity with state-independent log-std,
+//!   bounded to `[log_std_min, log_std_max]` (the env clips samples to
+//!   v_pref, so unbounded noise would make the entropy bonus free).
+//! - Centralized critics (macro and local) on the global state, scaled to
+//!   O(1) and LayerNorm'd (MAPPO's feature normalisation).
+//!
+//! Every input is rescaled first ([`crate::features`]); the local head reads
+//! the encoder's ego feature and the explicit avoidance features. In
+//! Hyper-SAMARL the heads read (X_ST + LN(G*)) / 2: the LayerNorm puts the diffused
+//! context on the scale of X_ST (raw, φ-normalised G* has norm ≈ 0.25 per
+//! vertex against ≈ 8 for X_ST).
 //!
 //! Orthogonal initialisation; actor output layers gain 0.01.
 
@@ -16,13 +24,16 @@ use crate::batch::ObsBatch;
 use crate::config::{LearnedMethod, PolicyConfig};
 use crate::diffusion::Diffusion;
 use crate::encoder::{SpatialTemporal, linear};
+use crate::features::{self, HUMAN_WIDTH, InputScales, LOCAL_FEATURES, POI_WIDTH};
 use crate::hypergraph;
-use hsam_sim::obs::{HUMAN_FEATURES, ObsLayout, POI_FEATURES};
+use hsam_sim::obs::ObsLayout;
 
 const ACTOR_GAIN: f64 = 0.01;
 const MASKED_LOGIT: f64 = -1e9;
 
 /// Hidden → hidden → out MLP with tanh activations (on-policy MAPPO style).
+/// The first layer has gain 1 (its inputs are O(1), so pre-activations stay
+/// in tanh's linear range), the second √2, the output `out_gain`.
 #[derive(Debug)]
 pub struct Mlp {
     l1: nn::Linear,
@@ -33,11 +44,38 @@ pub struct Mlp {
 impl Mlp {
     pub fn new(vs: &nn::Path, i: i64, hidden: i64, o: i64, out_gain: f64) -> Self {
         let g = 2f64.sqrt();
-        Self { l1: linear(vs / "l1", i, hidden, g), l2: linear(vs / "l2", hidden, hidden, g), out: linear(vs / "out", hidden, o, out_gain) }
+        Self {
+            l1: linear(vs / "l1", i, hidden, 1.0),
+            l2: linear(vs / "l2", hidden, hidden, g),
+            out: linear(vs / "out", hidden, o, out_gain),
+        }
     }
     pub fn forward(&self, x: &Tensor) -> Tensor {
         self.out.forward(&self.l2.forward(&self.l1.forward(x).tanh()).tanh())
     }
+
+    /// Share of first-layer units in tanh's flat part (|pre-activation| > 2,
+    /// |tanh| > 0.96) over a batch `x`.
+    pub fn saturation(&self, x: &Tensor) -> f64 {
+        self.l1.forward(x).abs().gt(SATURATED).to_kind(Kind::Float).mean(Kind::Float).double_value(&[])
+    }
+}
+
+/// |pre-activation| above which a tanh unit counts as saturated.
+const SATURATED: f64 = 2.0;
+
+/// Input-health diagnostics of a network on a batch (see [`ActorCritic::diagnostics`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Diagnostics {
+    /// Saturated first-layer units of the local actor, macro actor and critics.
+    pub local_saturation: f64,
+    pub macro_saturation: f64,
+    pub critic_saturation: f64,
+    /// Of the MLP-SAMARL encoder (0 for the transformer).
+    pub encoder_saturation: f64,
+    /// Mean entropy of the ego token's first spatial attention over the valid
+    /// entities, divided by ln(valid count): 1 is uniform, 0 one-hot (NaN for MLP-SAMARL).
+    pub ego_attention_entropy: f64,
 }
 
 /// Per-robot features both heads read.
@@ -54,7 +92,7 @@ struct Features {
 #[derive(Debug)]
 enum Encoder {
     /// Transformer + hypergraph diffusion.
-    Hyper { st: Box<SpatialTemporal>, diffusion: Diffusion, k: i64, scale: f64 },
+    Hyper { st: Box<SpatialTemporal>, diffusion: Diffusion, g_norm: nn::LayerNorm, k: i64, scale: f64 },
     /// MLP over the flattened current frame.
     Mlp { mlp: Mlp, poi_proj: nn::Linear },
 }
@@ -77,62 +115,89 @@ pub struct ActorOutput {
 pub struct ActorCritic {
     pub method: LearnedMethod,
     layout: ObsLayout,
-    v_pref: f64,
+    scales: InputScales,
     encoder: Encoder,
     macro_head: Mlp,
     local_head: Mlp,
     log_std: Tensor,
+    log_std_bounds: (f64, f64),
+    critic_scale: Tensor,
+    critic_norm: nn::LayerNorm,
     macro_critic: Mlp,
     local_critic: Mlp,
+    /// Inference-time ablation: G* zeroed, the heads read X_ST alone.
+    pub ablate_hypergraph: bool,
 }
 
 impl ActorCritic {
-    pub fn new(vs: &nn::Path, method: LearnedMethod, cfg: &PolicyConfig, layout: &ObsLayout, v_pref: f64) -> Self {
+    pub fn new(vs: &nn::Path, method: LearnedMethod, cfg: &PolicyConfig, layout: &ObsLayout, scales: InputScales) -> Self {
         let d = cfg.d_model;
-        let fr = layout.robot_features() as i64;
+        let fr = features::robot_width(layout);
         let encoder = match method {
             LearnedMethod::HyperSamarl | LearnedMethod::RtaSamarl => Encoder::Hyper {
                 st: Box::new(SpatialTemporal::new(&(vs / "st"), cfg, fr, layout.history as i64)),
                 diffusion: Diffusion::new(&(vs / "diffusion"), d, &cfg.diffusion),
+                g_norm: nn::layer_norm(vs / "g_norm", vec![d], Default::default()),
                 k: cfg.hypergraph.k,
                 scale: cfg.hypergraph.distance_scale,
             },
             LearnedMethod::MlpSamarl => {
                 let flat = layout.robot_capacity as i64 * (fr + 1)
-                    + layout.human_capacity as i64 * (HUMAN_FEATURES as i64 + 1)
-                    + layout.poi_capacity as i64 * (POI_FEATURES as i64 + 1);
+                    + layout.human_capacity as i64 * (HUMAN_WIDTH + 1)
+                    + layout.poi_capacity as i64 * (POI_WIDTH + 1);
                 Encoder::Mlp {
                     mlp: Mlp::new(&(vs / "mlp_encoder"), flat, cfg.hidden, d, 2f64.sqrt()),
-                    poi_proj: linear(vs / "poi_proj", POI_FEATURES as i64, d, 1.0),
+                    poi_proj: linear(vs / "poi_proj", POI_WIDTH, d, 1.0),
                 }
             }
         };
-        // Macro head scores one POI from [ego ; poi] features; local head from [ego ; ego-raw].
+        // Macro head scores one POI from [ego ; poi] features; local head from [ego ; explicit local features].
         let macro_head = Mlp::new(&(vs / "macro_actor"), 2 * d, cfg.hidden, 1, ACTOR_GAIN);
-        let local_head = Mlp::new(&(vs / "local_actor"), d + fr, cfg.hidden, 2, ACTOR_GAIN);
+        let local_head = Mlp::new(&(vs / "local_actor"), d + LOCAL_FEATURES, cfg.hidden, 2, ACTOR_GAIN);
         let log_std = vs.var("local_log_std", &[2], nn::Init::Const(cfg.init_log_std));
         let s = critic_input_len(layout) as i64;
+        let critic_scale = Tensor::from_slice(&features::critic_scale(layout, &scales)).to_device(vs.device());
+        let critic_norm = nn::layer_norm(vs / "critic_norm", vec![s], Default::default());
         let macro_critic = Mlp::new(&(vs / "macro_critic"), s, cfg.hidden, 1, 1.0);
         let local_critic = Mlp::new(&(vs / "local_critic"), s, cfg.hidden, 1, 1.0);
-        Self { method, layout: *layout, v_pref, encoder, macro_head, local_head, log_std, macro_critic, local_critic }
+        Self {
+            method,
+            layout: *layout,
+            scales,
+            encoder,
+            macro_head,
+            local_head,
+            log_std,
+            log_std_bounds: (cfg.log_std_min, cfg.log_std_max),
+            critic_scale,
+            critic_norm,
+            macro_critic,
+            local_critic,
+            ablate_hypergraph: false,
+        }
     }
 
     pub fn layout(&self) -> &ObsLayout {
         &self.layout
     }
 
-    fn features(&self, batch: &ObsBatch) -> Features {
+    fn features(&self, batch: &ObsBatch, x: &features::Scaled) -> Features {
         let r = self.layout.robot_capacity as i64;
         let m = self.layout.human_capacity as i64;
         let p = self.layout.poi_capacity as i64;
         match &self.encoder {
-            Encoder::Hyper { st, diffusion, k, scale } => {
-                let x_st = st.forward(batch);
+            Encoder::Hyper { st, diffusion, g_norm, k, scale } => {
+                let x_st = st.forward(batch, x);
                 let (pos, valid) = batch.current_positions();
                 let hg = hypergraph::build(&pos, &valid, *k, *scale);
                 let out = diffusion.forward(&hg, &x_st);
-                // G* carries the diffused context; X_ST keeps each vertex's own features.
-                let both = out.g + &x_st;
+                // G* carries the diffused context, LayerNorm'd onto X_ST's scale; X_ST keeps
+                // each vertex's own features. Their mean keeps the heads' inputs at unit variance.
+                let both = if self.ablate_hypergraph {
+                    x_st * 0.5
+                } else {
+                    (g_norm.forward(&out.g) * valid.unsqueeze(-1).to_kind(Kind::Float) + &x_st) * 0.5
+                };
                 Features { ego: both.select(1, 0), pois: both.narrow(1, r + m, p), iterations: out.iterations }
             }
             Encoder::Mlp { mlp, poi_proj } => {
@@ -142,34 +207,89 @@ impl ActorCritic {
                 let with_mask = |x: Tensor, mask: Tensor| Tensor::cat(&[x, mask.to_kind(Kind::Float).unsqueeze(-1)], -1).view([b, -1]);
                 let flat = Tensor::cat(
                     &[
-                        with_mask(now(&batch.robots), now(&batch.robot_mask)),
-                        with_mask(now(&batch.humans), now(&batch.human_mask)),
-                        with_mask(batch.pois.shallow_clone(), batch.poi_mask.shallow_clone()),
+                        with_mask(now(&x.robots), now(&batch.robot_mask)),
+                        with_mask(now(&x.humans), now(&batch.human_mask)),
+                        with_mask(x.pois.shallow_clone(), batch.poi_mask.shallow_clone()),
                     ],
                     1,
                 );
-                Features { ego: mlp.forward(&flat).tanh(), pois: poi_proj.forward(&batch.pois), iterations: 0 }
+                Features { ego: mlp.forward(&flat).tanh(), pois: poi_proj.forward(&x.pois), iterations: 0 }
             }
         }
     }
 
     /// The actor for a batch of robot observations.
     pub fn actor(&self, batch: &ObsBatch) -> ActorOutput {
-        let f = self.features(batch);
+        let x = features::scale(batch, &self.scales);
+        let f = self.features(batch, &x);
         let p = self.layout.poi_capacity as i64;
         let ego_rep = f.ego.unsqueeze(1).expand([-1, p, -1], false);
         let logits = self.macro_head.forward(&Tensor::cat(&[ego_rep, f.pois], -1)).squeeze_dim(-1);
         let macro_logits = logits.masked_fill(&batch.action_mask.logical_not(), MASKED_LOGIT);
-        let h = batch.robots.size()[1];
-        let ego_raw = batch.robots.select(1, h - 1).select(1, 0);
-        let local_mean = self.local_head.forward(&Tensor::cat(&[f.ego, ego_raw], -1)).tanh() * self.v_pref;
-        ActorOutput { macro_logits, local_mean, local_log_std: self.log_std.shallow_clone(), diffusion_iterations: f.iterations }
+        let local_mean = self.local_head.forward(&Tensor::cat(&[f.ego, x.local], -1)).tanh() * self.scales.speed;
+        ActorOutput { macro_logits, local_mean, local_log_std: self.actor_log_std(), diffusion_iterations: f.iterations }
+    }
+
+    /// Saturation and attention entropy on `batch` and its critic inputs
+    /// `state` (`[B, S + R]`); no gradient.
+    pub fn diagnostics(&self, batch: &ObsBatch, state: &Tensor) -> Diagnostics {
+        tch::no_grad(|| {
+            let x = features::scale(batch, &self.scales);
+            let f = self.features(batch, &x);
+            let p = self.layout.poi_capacity as i64;
+            let ego_rep = f.ego.unsqueeze(1).expand([-1, p, -1], false);
+            let macro_in = Tensor::cat(&[ego_rep, f.pois], -1);
+            let local_in = Tensor::cat(&[f.ego, x.local.shallow_clone()], -1);
+            let critic_in = self.critic_norm.forward(&(state * &self.critic_scale));
+            let (encoder_saturation, ego_attention_entropy) = match &self.encoder {
+                Encoder::Mlp { mlp, .. } => {
+                    let b = batch.len();
+                    let h = batch.robots.size()[1];
+                    let now = |t: &Tensor| t.select(1, h - 1);
+                    let with_mask = |t: Tensor, m: Tensor| Tensor::cat(&[t, m.to_kind(Kind::Float).unsqueeze(-1)], -1).view([b, -1]);
+                    let flat = Tensor::cat(
+                        &[
+                            with_mask(now(&x.robots), now(&batch.robot_mask)),
+                            with_mask(now(&x.humans), now(&batch.human_mask)),
+                            with_mask(x.pois.shallow_clone(), batch.poi_mask.shallow_clone()),
+                        ],
+                        1,
+                    );
+                    (mlp.saturation(&flat), f64::NAN)
+                }
+                Encoder::Hyper { st, .. } => {
+                    let entropy = st.first_spatial_attention(batch, &x).map_or(f64::NAN, |(w, valid)| {
+                        // Ego query (vertex 0), every head: −Σ w ln w over valid keys / ln(valid count).
+                        let w = w.select(2, 0);
+                        let vf = valid.to_kind(Kind::Float).unsqueeze(1);
+                        let h = -(&w * w.clamp_min(1e-12).log() * &vf).sum_dim_intlist(-1, false, Kind::Float);
+                        let n = vf.sum_dim_intlist(-1, false, Kind::Float).clamp_min(2.0).log();
+                        (h / n).mean(Kind::Float).double_value(&[])
+                    });
+                    (0.0, entropy)
+                }
+            };
+            Diagnostics {
+                local_saturation: self.local_head.saturation(&local_in),
+                macro_saturation: self.macro_head.saturation(&macro_in),
+                critic_saturation: self.local_critic.saturation(&critic_in).max(self.macro_critic.saturation(&critic_in)),
+                encoder_saturation,
+                ego_attention_entropy,
+            }
+        })
+    }
+
+    /// The bounded local log-std `[2]`.
+    pub fn actor_log_std(&self) -> Tensor {
+        self.log_std.clamp(self.log_std_bounds.0, self.log_std_bounds.1)
     }
 
     /// Centralized values `(macro, local)`, each `[B]`, of critic inputs
-    /// `[B, S + R]` (see [`critic_input_into`]).
+    /// `[B, S + R]` (see [`critic_input_into`]), in metres and m/s: scaled
+    /// and LayerNorm'd here.
     pub fn values(&self, state: &Tensor) -> (Tensor, Tensor) {
-        (self.macro_critic.forward(state).squeeze_dim(-1), self.local_critic.forward(state).squeeze_dim(-1))
+        let x = self.critic_norm.forward(&(state * &self.critic_scale));
+        (self.macro_critic.forward(&x).squeeze_dim(-1), self.local_critic.forward(&x).squeeze_dim(-1))
     }
 }
 
@@ -216,7 +336,7 @@ pub fn gaussian_log_prob_entropy(mean: &Tensor, log_std: &Tensor, actions: &Tens
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hsam_sim::obs::{self, Observation};
+    use hsam_sim::obs::{self, HUMAN_FEATURES, Observation, POI_FEATURES};
     use hsam_sim::{Action, Env, SimConfig};
     use tch::{Device, nn::VarStore};
 
@@ -258,7 +378,7 @@ mod tests {
     fn net(method: LearnedMethod, layout: &ObsLayout) -> (VarStore, ActorCritic) {
         tch::manual_seed(0);
         let vs = VarStore::new(Device::Cpu);
-        let m = ActorCritic::new(&vs.root(), method, &PolicyConfig::default(), layout, 1.0);
+        let m = ActorCritic::new(&vs.root(), method, &PolicyConfig::default(), layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
         (vs, m)
     }
 
@@ -317,6 +437,64 @@ mod tests {
             let idx = Tensor::from_slice(&legal).nonzero().squeeze_dim(-1);
             let dm = (a.macro_logits.index_select(1, &idx) - b.macro_logits.index_select(1, &idx)).abs().max().double_value(&[]);
             assert!(dl < 1e-5 && dm < 1e-5, "{method:?}: {dl} {dm}");
+        }
+    }
+
+    /// At initialisation, on real observations of a paper config (3 robots,
+    /// 5 pedestrians, 10 POIs in 50 m × 50 m): no first tanh layer is
+    /// saturated (< 5 % of units) and the ego token's attention is spread
+    /// over the valid entities (normalised entropy ≥ 0.5; raw 30–50 m POI
+    /// offsets made it one-hot).
+    #[test]
+    fn inputs_at_init_neither_saturate_nor_make_attention_one_hot() {
+        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/3r5h10p.toml")).unwrap();
+        let table: toml::Table = toml::from_str(&text).unwrap();
+        let cfg: SimConfig = table["sim"].clone().try_into().unwrap();
+        let layout = ObsLayout::new(&cfg);
+        let mut all = Vec::new();
+        let mut states = Vec::new();
+        for seed in 0..8 {
+            let mut env = Env::new(cfg.clone(), seed).unwrap();
+            for step in 0..40 {
+                let mut a = Action::zeros(cfg.robots.count);
+                for i in env.needs_decision().collect::<Vec<_>>() {
+                    a.targets[i] = env.unvisited().nth(i);
+                }
+                for (i, v) in a.velocities.iter_mut().enumerate() {
+                    *v = hsam_sim::DVec2::new(((step + i) as f64 * 0.3).cos(), ((step * 2 + i) as f64 * 0.2).sin());
+                }
+                env.step(&a).unwrap();
+            }
+            let mut state = Vec::new();
+            obs::global_state_into(&env, &layout, &mut state);
+            for i in 0..cfg.robots.count {
+                let mut o = Observation::new(&layout);
+                obs::observe_into(&env, &layout, i, &mut o);
+                all.push(o);
+                let mut c = Vec::new();
+                critic_input_into(&state, i, &layout, &mut c);
+                states.extend(c);
+            }
+        }
+        let batch = ObsBatch::new(&all.iter().collect::<Vec<_>>(), &layout, Device::Cpu);
+        let state = Tensor::from_slice(&states).view([all.len() as i64, -1]);
+        for method in LearnedMethod::ALL {
+            tch::manual_seed(0);
+            let vs = VarStore::new(Device::Cpu);
+            let m = ActorCritic::new(&vs.root(), method, &PolicyConfig::default(), &layout, InputScales::new(&cfg));
+            let d = m.diagnostics(&batch, &state);
+            eprintln!("{method:?}: {d:?}");
+            for (what, v) in [
+                ("local", d.local_saturation),
+                ("macro", d.macro_saturation),
+                ("critic", d.critic_saturation),
+                ("encoder", d.encoder_saturation),
+            ] {
+                assert!(v < 0.05, "{method:?}: {what} head has {:.1} % saturated units", 100.0 * v);
+            }
+            if method != LearnedMethod::MlpSamarl {
+                assert!(d.ego_attention_entropy >= 0.5, "{method:?}: ego attention entropy {}", d.ego_attention_entropy);
+            }
         }
     }
 

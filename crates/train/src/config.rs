@@ -4,6 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::imitate::ImitationConfig;
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
@@ -28,6 +30,10 @@ pub struct TrainConfig {
     /// Minibatches per epoch.
     #[serde(default = "d_minibatches")]
     pub num_minibatches: usize,
+    /// Whether to bootstrap V(s_T) at the time limit. The paper makes t_max a
+    /// reward case (−100), so by default it ends the return like a termination.
+    #[serde(default)]
+    pub bootstrap_time_limit: bool,
     /// Discount γ.
     #[serde(default = "d_gamma")]
     pub gamma: f64,
@@ -64,6 +70,9 @@ pub struct TrainConfig {
     /// libtorch intra-op threads.
     #[serde(default = "d_threads")]
     pub threads: i32,
+    /// Behaviour cloning for `hsam train --init imitate:METHOD`.
+    #[serde(default)]
+    pub imitation: ImitationConfig,
 }
 
 fn d_total() -> u64 {
@@ -131,6 +140,7 @@ impl Default for TrainConfig {
             adam_eps: d_adam_eps(),
             update_epochs: d_epochs(),
             num_minibatches: d_minibatches(),
+            bootstrap_time_limit: false,
             gamma: d_gamma(),
             gae_lambda: d_lambda(),
             clip_coef: d_clip(),
@@ -143,6 +153,7 @@ impl Default for TrainConfig {
             validation_episodes: d_val(),
             validate_every: d_val_every(),
             threads: d_threads(),
+            imitation: ImitationConfig::default(),
         }
     }
 }
@@ -196,6 +207,18 @@ impl TrainConfig {
         }
         if self.threads < 1 {
             return e("threads", "at least 1", &self.threads);
+        }
+        let im = &self.imitation;
+        for (f, v) in [("imitation.episodes", im.episodes), ("imitation.epochs", im.epochs), ("imitation.batch_size", im.batch_size)] {
+            if v == 0 {
+                return e(f, "at least 1", &v);
+            }
+        }
+        if !(im.learning_rate.is_finite() && im.learning_rate > 0.0) {
+            return e("imitation.learning_rate", "a finite number > 0", &im.learning_rate);
+        }
+        if !(0.0..1.0).contains(&im.held_out) {
+            return e("imitation.held_out", "a share in [0, 1)", &im.held_out);
         }
         Ok(())
     }

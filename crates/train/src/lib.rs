@@ -7,6 +7,7 @@ pub mod adam;
 pub mod config;
 pub mod controller;
 pub mod gae;
+pub mod imitate;
 pub mod ppo;
 pub mod trainer;
 pub mod value_norm;
@@ -14,4 +15,5 @@ pub mod workload;
 
 pub use config::{TrainConfig, TrainConfigError};
 pub use controller::{ActionMode, LearnedController};
-pub use trainer::{CHECKPOINT_FORMAT, CheckpointMeta, IterationStats, LoadedPolicy, TrainError, TrainState, Trainer};
+pub use imitate::{Demos, ImitationConfig, ImitationReport};
+pub use trainer::{CHECKPOINT_FORMAT, CheckpointMeta, IterationStats, LevelStats, LoadedPolicy, TrainError, TrainState, Trainer};

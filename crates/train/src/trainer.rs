@@ -25,7 +25,7 @@ use std::time::Instant;
 use hsam_baselines::Allocator;
 use hsam_eval::{Split, scenario_seed};
 use hsam_policy::model::{categorical_log_prob_entropy, gaussian_log_prob_entropy};
-use hsam_policy::{ActorCritic, LearnedMethod, ObsBatch, PolicyConfig, critic_input_into, critic_input_len};
+use hsam_policy::{ActorCritic, InputScales, LearnedMethod, ObsBatch, PolicyConfig, critic_input_into, critic_input_len};
 use hsam_sim::obs::{self, ObsLayout, Observation};
 use hsam_sim::{Action, DVec2, Env, SimConfig, SimError, StepOutcome};
 use rand::SeedableRng;
@@ -39,6 +39,7 @@ use crate::adam::Adam;
 use crate::config::TrainConfig;
 use crate::controller::{normal, sample_categorical};
 use crate::gae::{End, Transition, gae};
+use crate::imitate::ImitationReport;
 use crate::ppo::{explained_variance, policy_loss, value_loss};
 use crate::value_norm::ValueNorm;
 
@@ -91,20 +92,50 @@ struct Slot {
     episode_return: f64,
 }
 
+/// PPO diagnostics of one level (local or macro), averaged over minibatches.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LevelStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clipfrac: f64,
+    /// Of the critic's values (before the update) for the GAE returns.
+    pub explained_variance: f64,
+}
+
+impl LevelStats {
+    fn add(&mut self, o: &LevelStats) {
+        self.policy_loss += o.policy_loss;
+        self.value_loss += o.value_loss;
+        self.entropy += o.entropy;
+        self.approx_kl += o.approx_kl;
+        self.clipfrac += o.clipfrac;
+    }
+    fn scaled(mut self, k: f64) -> Self {
+        self.policy_loss *= k;
+        self.value_loss *= k;
+        self.entropy *= k;
+        self.approx_kl *= k;
+        self.clipfrac *= k;
+        self
+    }
+}
+
 /// What one iteration measured.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct IterationStats {
     pub iteration: u64,
     pub env_steps: u64,
     pub episodes: u64,
+    /// Episodes that ended during this iteration's rollout.
+    pub episodes_ended: u64,
     /// Mean team return of episodes finished in the last 100.
     pub mean_return: f64,
-    pub policy_loss: f64,
-    pub value_loss: f64,
-    pub entropy: f64,
-    pub approx_kl: f64,
-    pub clipfrac: f64,
-    pub explained_variance: f64,
+    pub local: LevelStats,
+    pub macro_level: LevelStats,
+    /// Standard deviation of the local-action Gaussian (m/s, mean of x and y).
+    pub local_std: f64,
     pub macro_samples: usize,
     pub sps: f64,
     pub rollout_s: f64,
@@ -128,6 +159,9 @@ pub struct TrainState {
     pub local_norm: ValueNorm,
     pub macro_norm: ValueNorm,
     pub recent_returns: Vec<f64>,
+    /// The imitation warm start the run began with (`hsam train --init imitate:M`).
+    #[serde(default)]
+    pub imitation: Option<ImitationReport>,
 }
 
 pub struct Trainer {
@@ -141,10 +175,12 @@ pub struct Trainer {
     pub net: ActorCritic,
     layout: ObsLayout,
     opt: Adam,
-    rng: ChaCha8Rng,
+    pub(crate) rng: ChaCha8Rng,
     slots: Vec<Slot>,
-    local_norm: ValueNorm,
-    macro_norm: ValueNorm,
+    pub(crate) local_norm: ValueNorm,
+    pub(crate) macro_norm: ValueNorm,
+    /// The imitation warm start this run began with, if any.
+    pub imitation: Option<ImitationReport>,
     pub iteration: u64,
     pub env_steps: u64,
     pub episodes: u64,
@@ -167,7 +203,7 @@ impl Trainer {
         tch::manual_seed(seed as i64);
         let layout = ObsLayout::new(&sim);
         let vs = VarStore::new(device);
-        let net = ActorCritic::new(&vs.root(), method, &policy, &layout, sim.robots.v_pref);
+        let net = ActorCritic::new(&vs.root(), method, &policy, &layout, InputScales::new(&sim));
         let opt = Adam::new(&vs, train.learning_rate, train.adam_eps);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(7);
@@ -191,9 +227,14 @@ impl Trainer {
             episodes: 0,
             next_scenario: 0,
             recent_returns: VecDeque::new(),
+            imitation: None,
         };
         t.reset_envs()?;
         Ok(t)
+    }
+
+    pub fn layout(&self) -> &ObsLayout {
+        &self.layout
     }
 
     fn reset_envs(&mut self) -> Result<(), TrainError> {
@@ -363,19 +404,21 @@ impl Trainer {
             }
             self.env_steps += self.slots.len() as u64;
 
-            // Episode ends: bootstrap truncations from the final state, reset.
+            // Episode ends: the time limit is a reward case (−100), so it ends
+            // the return like a termination unless `bootstrap_time_limit`;
+            // bootstrap truncations from the final state only then. Reset.
             for (e, outcome) in outcomes.iter().enumerate() {
                 if !(outcome.terminated || outcome.truncated) {
                     continue;
                 }
-                let finals = if outcome.truncated { Some(self.critic_values(&self.critic_inputs(&self.slots[e].env))?) } else { None };
+                episodes_done += 1;
+                let bootstrap = outcome.truncated && self.train.bootstrap_time_limit;
+                let finals = if bootstrap { Some(self.critic_values(&self.critic_inputs(&self.slots[e].env))?) } else { None };
                 let (ln, mn) = (self.local_norm.clone(), self.macro_norm.clone());
                 let slot = &mut self.slots[e];
                 for i in 0..n {
-                    let (end_local, end_macro) = match &finals {
-                        Some((vm, vl)) => (End::Truncated(ln.denormalize(vl[i])), End::Truncated(mn.denormalize(vm[i]))),
-                        None => (End::Terminated, End::Terminated),
-                    };
+                    let end_local = episode_end(outcome, &self.train, || finals.as_ref().map_or(0.0, |(_, vl)| ln.denormalize(vl[i])));
+                    let end_macro = episode_end(outcome, &self.train, || finals.as_ref().map_or(0.0, |(vm, _)| mn.denormalize(vm[i])));
                     if let Some(last) = slot.local[i].last_mut() {
                         last.end = end_local;
                     }
@@ -389,7 +432,6 @@ impl Trainer {
                 if self.recent_returns.len() > 100 {
                     self.recent_returns.pop_front();
                 }
-                episodes_done += 1;
                 let fresh = self.new_slot()?;
                 let slot = &mut self.slots[e];
                 slot.env = fresh.env;
@@ -446,12 +488,14 @@ impl Trainer {
         norm_adv(&mut macro_adv);
         let local_target: Vec<f32> = local_ret.iter().map(|&r| self.local_norm.normalize(r)).collect();
         let macro_target: Vec<f32> = macro_ret.iter().map(|&r| self.macro_norm.normalize(r)).collect();
-        let ev = explained_variance(&local.iter().map(|s| ln.denormalize(s.value)).collect::<Vec<_>>(), &local_ret);
+        let ev_local = explained_variance(&local.iter().map(|s| ln.denormalize(s.value)).collect::<Vec<_>>(), &local_ret);
+        let ev_macro = explained_variance(&macros.iter().map(|s| mn.denormalize(s.value)).collect::<Vec<_>>(), &macro_ret);
 
         // ---- 4. PPO update -------------------------------------------------
         let update_start = Instant::now();
         let mb = self.train.num_minibatches;
-        let mut stats = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
+        let (mut local_stats, mut macro_stats, mut updates, mut macro_updates) =
+            (LevelStats::default(), LevelStats::default(), 0usize, 0usize);
         let mut local_idx: Vec<usize> = (0..local.len()).collect();
         let mut macro_idx: Vec<usize> = (0..macros.len()).collect();
         for _epoch in 0..self.train.update_epochs {
@@ -463,8 +507,7 @@ impl Trainer {
                 if li.is_empty() {
                     continue;
                 }
-                let (loss, pg, vl, ent, kl, cf) =
-                    self.minibatch_loss(&local, li, &local_adv, &local_target, &macros, mi, &macro_adv, &macro_target)?;
+                let (loss, ls, ms) = self.minibatch_loss(&local, li, &local_adv, &local_target, &macros, mi, &macro_adv, &macro_target)?;
                 let value = loss.double_value(&[]);
                 if !value.is_finite() {
                     return Err(TrainError::NonFinite { iteration: self.iteration, what: format!("total loss {value}") });
@@ -472,32 +515,30 @@ impl Trainer {
                 self.opt.zero_grad();
                 loss.backward();
                 self.opt.step(self.train.max_grad_norm);
-                stats.0 += pg;
-                stats.1 += vl;
-                stats.2 += ent;
-                stats.3 += kl;
-                stats.4 += cf;
-                stats.5 += 1;
+                local_stats.add(&ls);
+                updates += 1;
+                if let Some(ms) = ms {
+                    macro_stats.add(&ms);
+                    macro_updates += 1;
+                }
             }
         }
-        let updates = stats.5.max(1) as f64;
+        let local_std = tch::no_grad(|| self.net.actor_log_std().exp().mean(Kind::Float).double_value(&[]));
         let update_s = update_start.elapsed().as_secs_f64();
         let steps = (self.train.num_envs * self.train.num_steps) as f64;
         Ok(IterationStats {
             iteration: self.iteration,
             env_steps: self.env_steps,
             episodes: self.episodes,
+            episodes_ended: episodes_done,
             mean_return: if self.recent_returns.is_empty() {
                 f64::NAN
             } else {
                 self.recent_returns.iter().sum::<f64>() / self.recent_returns.len() as f64
             },
-            policy_loss: stats.0 / updates,
-            value_loss: stats.1 / updates,
-            entropy: stats.2 / updates,
-            approx_kl: stats.3 / updates,
-            clipfrac: stats.4 / updates,
-            explained_variance: ev,
+            local: LevelStats { explained_variance: ev_local, ..local_stats.scaled(1.0 / updates.max(1) as f64) },
+            macro_level: LevelStats { explained_variance: ev_macro, ..macro_stats.scaled(1.0 / macro_updates.max(1) as f64) },
+            local_std,
             macro_samples: macros.len(),
             sps: steps / start.elapsed().as_secs_f64(),
             rollout_s,
@@ -516,7 +557,7 @@ impl Trainer {
         mi: &[usize],
         macro_adv: &[f32],
         macro_target: &[f32],
-    ) -> Result<(Tensor, f64, f64, f64, f64, f64), TrainError> {
+    ) -> Result<(Tensor, LevelStats, Option<LevelStats>), TrainError> {
         let t = &self.train;
         let dev = self.device;
         let floats = |v: Vec<f32>| Tensor::from_slice(&v).to_device(dev);
@@ -540,9 +581,15 @@ impl Trainer {
         let vl_local = value_loss(&v_local, &old_v, &target, t.value_clip, t.huber_delta);
         let ent_local = entropy.mean(Kind::Float);
         let mut loss = &pg_local - &ent_local * t.ent_coef + &vl_local * t.vf_coef;
-        let mut pg = pg_local.double_value(&[]);
-        let mut vl = vl_local.double_value(&[]);
-        let mut ent = ent_local.double_value(&[]);
+        let local_stats = LevelStats {
+            policy_loss: pg_local.double_value(&[]),
+            value_loss: vl_local.double_value(&[]),
+            entropy: ent_local.double_value(&[]),
+            approx_kl: kl,
+            clipfrac: cf,
+            explained_variance: f64::NAN,
+        };
+        let mut macro_stats = None;
 
         // Macro level (semi-MDP transitions), when allocation is learned.
         if !mi.is_empty() {
@@ -552,18 +599,23 @@ impl Trainer {
             let (new_lp, entropy) = categorical_log_prob_entropy(&out.macro_logits, &actions);
             let old_lp = floats(mi.iter().map(|&i| macros[i].logprob).collect());
             let adv = floats(mi.iter().map(|&i| macro_adv[i]).collect());
-            let (pg_macro, _, _) = policy_loss(&new_lp, &old_lp, &adv, t.clip_coef);
+            let (pg_macro, kl, cf) = policy_loss(&new_lp, &old_lp, &adv, t.clip_coef);
             let (v_macro, _) = self.net.values(&critic_tensor(mi.iter().map(|&i| &macros[i].critic).collect()));
             let old_v = floats(mi.iter().map(|&i| macros[i].value).collect());
             let target = floats(mi.iter().map(|&i| macro_target[i]).collect());
             let vl_macro = value_loss(&v_macro, &old_v, &target, t.value_clip, t.huber_delta);
             let ent_macro = entropy.mean(Kind::Float);
             loss = loss + &pg_macro - &ent_macro * t.ent_coef + &vl_macro * t.vf_coef;
-            pg += pg_macro.double_value(&[]);
-            vl += vl_macro.double_value(&[]);
-            ent += ent_macro.double_value(&[]);
+            macro_stats = Some(LevelStats {
+                policy_loss: pg_macro.double_value(&[]),
+                value_loss: vl_macro.double_value(&[]),
+                entropy: ent_macro.double_value(&[]),
+                approx_kl: kl,
+                clipfrac: cf,
+                explained_variance: f64::NAN,
+            });
         }
-        Ok((loss, pg, vl, ent, kl, cf))
+        Ok((loss, local_stats, macro_stats))
     }
 
     /// The non-tensor state (for checkpoints).
@@ -582,6 +634,7 @@ impl Trainer {
             local_norm: self.local_norm.clone(),
             macro_norm: self.macro_norm.clone(),
             recent_returns: self.recent_returns.iter().copied().collect(),
+            imitation: self.imitation.clone(),
         }
     }
 
@@ -609,6 +662,7 @@ impl Trainer {
         self.local_norm = state.local_norm.clone();
         self.macro_norm = state.macro_norm.clone();
         self.recent_returns = state.recent_returns.iter().copied().collect();
+        self.imitation = state.imitation.clone();
         self.rng = ChaCha8Rng::from_seed(state.rng_seed);
         self.rng.set_stream(state.rng_stream);
         self.rng.set_word_pos(state.rng_word_pos);
@@ -652,6 +706,14 @@ fn load_weights(vs: &VarStore, tensors: &[(String, Tensor)]) -> Result<(), Train
     Ok(())
 }
 
+/// How the last transition of a finished episode is valued: a termination
+/// ends the return; the time limit ends it too (the paper's −100 case)
+/// unless `bootstrap_time_limit`, when it is a truncation bootstrapped from
+/// `final_value()`, the critic's value of the state where the episode was cut.
+pub fn episode_end(outcome: &StepOutcome, train: &TrainConfig, final_value: impl FnOnce() -> f32) -> End {
+    if outcome.truncated && train.bootstrap_time_limit { End::Truncated(final_value()) } else { End::Terminated }
+}
+
 fn chunk(idx: &[usize], k: usize, parts: usize) -> &[usize] {
     let n = idx.len();
     &idx[k * n / parts..(k + 1) * n / parts]
@@ -671,7 +733,7 @@ pub struct CheckpointMeta {
 }
 
 /// Current checkpoint format.
-pub const CHECKPOINT_FORMAT: u32 = 1;
+pub const CHECKPOINT_FORMAT: u32 = 2;
 
 impl Trainer {
     pub fn checkpoint_meta(&self) -> CheckpointMeta {
@@ -714,8 +776,37 @@ impl LoadedPolicy {
         meta.policy.validate().map_err(|e| TrainError::Checkpoint(format!("its policy config: {e}")))?;
         let layout = ObsLayout::new(&meta.sim);
         let vs = VarStore::new(device);
-        let net = ActorCritic::new(&vs.root(), meta.state.method, &meta.policy, &layout, meta.sim.robots.v_pref);
+        let net = ActorCritic::new(&vs.root(), meta.state.method, &meta.policy, &layout, InputScales::new(&meta.sim));
         load_weights(&vs, tensors)?;
         Ok(Self { vs, net, meta })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_time_limit_ends_the_return_unless_bootstrapping_is_asked_for() {
+        let timeout = StepOutcome { truncated: true, rewards: vec![-100.0], ..StepOutcome::default() };
+        let collision = StepOutcome { terminated: true, rewards: vec![-100.0], ..StepOutcome::default() };
+        let paper = TrainConfig::default();
+        assert!(!paper.bootstrap_time_limit);
+        let boot = TrainConfig { bootstrap_time_limit: true, ..TrainConfig::default() };
+        assert_eq!(episode_end(&timeout, &paper, || 7.0), End::Terminated);
+        assert_eq!(episode_end(&timeout, &boot, || 7.0), End::Truncated(7.0));
+        assert_eq!(episode_end(&collision, &boot, || 7.0), End::Terminated);
+        // GAE on the last two steps of an episode cut by the time limit
+        // (γ = 0.9, λ = 1): the −100 is the whole story, V(s_T) = 50 is not added.
+        let stream = |end| {
+            [
+                Transition { reward: 1.0, value: 0.0, discount: 0.9, end: End::Continue },
+                Transition { reward: -100.0, value: -20.0, discount: 0.9, end },
+            ]
+        };
+        let (adv, ret) = gae(&stream(episode_end(&timeout, &paper, || 50.0)), 0.0, 1.0);
+        assert!((adv[1] - (-80.0)).abs() < 1e-4 && (ret[0] - (1.0 - 90.0)).abs() < 1e-4, "{adv:?} {ret:?}");
+        let (adv, _) = gae(&stream(episode_end(&timeout, &boot, || 50.0)), 0.0, 1.0);
+        assert!((adv[1] - (-80.0 + 45.0)).abs() < 1e-4, "{adv:?}");
     }
 }

@@ -42,7 +42,7 @@ fn hyper_samarl_learns_the_tiny_task() {
         let s = t.iterate().unwrap();
         eprintln!(
             "it {} steps {} return {:.1} ent {:.3} kl {:.4} ev {:.2} sps {:.0}",
-            s.iteration, s.env_steps, s.mean_return, s.entropy, s.approx_kl, s.explained_variance, s.sps
+            s.iteration, s.env_steps, s.mean_return, s.local.entropy, s.local.approx_kl, s.local.explained_variance, s.sps
         );
     }
     let seeds = scenario_seeds(Split::Test, 0, 20);

@@ -1,0 +1,156 @@
+//! Network inputs at O(1): the raw observation arrays (metres, m/s) are
+//! rescaled, target offsets become a direction and a distance, and the local
+//! heads get explicit avoidance features (the nearest teammate and the
+//! nearest pedestrian). Raw, the 30–50 m POI offsets saturated the first
+//! tanh layers and the attention logits (the ego token attended one-hot to a
+//! POI); see the init test at the bottom.
+//!
+//! Scales: positions of robots and pedestrians ÷ the sensor range ("near"),
+//! POI offsets and distances to targets ÷ half the world size ("far"),
+//! velocities ÷ v_pref. The hypergraph keeps reading positions in metres
+//! (`ObsBatch::current_positions`).
+
+use hsam_sim::SimConfig;
+use hsam_sim::obs::{HUMAN_FEATURES, ObsLayout, POI_FEATURES, STATE_HUMAN, STATE_POI, STATE_ROBOT};
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use crate::batch::ObsBatch;
+
+/// Width of a scaled robot row: the observation's, plus one (the target
+/// offset `[dx, dy]` becomes `[ux, uy, distance]`).
+pub fn robot_width(layout: &ObsLayout) -> i64 {
+    layout.robot_features() as i64 + 1
+}
+/// Width of a scaled pedestrian row (unchanged).
+pub const HUMAN_WIDTH: i64 = HUMAN_FEATURES as i64;
+/// Width of a scaled POI row: `[dx, dy, ux, uy, distance, visited, mine, others]`.
+pub const POI_WIDTH: i64 = POI_FEATURES as i64 + 3;
+/// Explicit local features: own velocity (2); target direction (2),
+/// distance (1), has-target (1); nearest teammate and nearest pedestrian,
+/// each relative position (2), relative velocity (2), proximity (1), present (1).
+pub const LOCAL_FEATURES: i64 = 18;
+
+/// Proximity is 1 at contact and falls linearly to 0 at this surface distance (m).
+const PROXIMITY_RANGE: f64 = 2.0;
+/// Distance given to absent entities when looking for the nearest (m).
+const ABSENT: f64 = 1e6;
+
+/// The three scales, from the simulator config.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InputScales {
+    /// Robot and pedestrian positions (m): the sensor range.
+    pub near: f64,
+    /// POI offsets and target distances (m): half the world size.
+    pub far: f64,
+    /// Velocities (m/s): v_pref.
+    pub speed: f64,
+}
+
+impl InputScales {
+    pub fn new(cfg: &SimConfig) -> Self {
+        Self { near: cfg.robots.sensor_range, far: cfg.world.size / 2.0, speed: cfg.robots.v_pref }
+    }
+}
+
+/// Scaled observation tensors.
+///
+/// # Shapes
+/// `robots`: `[B, H, R, robot_width]`, `humans`: `[B, H, M, 5]`,
+/// `pois`: `[B, P, 8]`, `local`: `[B, LOCAL_FEATURES]`.
+#[derive(Debug)]
+pub struct Scaled {
+    pub robots: Tensor,
+    pub humans: Tensor,
+    pub pois: Tensor,
+    pub local: Tensor,
+}
+
+/// `[x, y]` (last dim 2) → (`[ux, uy]`, norm), with a zero direction at 0.
+fn direction(xy: &Tensor) -> (Tensor, Tensor) {
+    let norm = xy.square().sum_dim_intlist(-1, true, Kind::Float).sqrt();
+    (xy / norm.clamp_min(1e-6), norm)
+}
+
+/// Nearest valid entity of `rows` (`[B, L, F]` in metres, columns
+/// `[dx, dy, vx, vy, radius, ..]`, relative to the ego robot at the origin)
+/// → `[B, 6]`: relative position, relative velocity, proximity, present.
+fn nearest(rows: &Tensor, valid: &Tensor, own_vel: &Tensor, own_radius: &Tensor, s: &InputScales) -> Tensor {
+    let b = rows.size()[0];
+    if rows.size()[1] == 0 {
+        return Tensor::zeros([b, 6], (Kind::Float, rows.device()));
+    }
+    let pos = rows.narrow(-1, 0, 2);
+    let dist = pos.square().sum_dim_intlist(-1, false, Kind::Float).sqrt();
+    let dist = dist.masked_fill(&valid.logical_not(), ABSENT);
+    let (d, idx) = dist.min_dim(1, false);
+    let row = rows.gather(1, &idx.view([b, 1, 1]).expand([b, 1, rows.size()[2]], false), false).squeeze_dim(1);
+    let present = d.lt(ABSENT / 2.0).to_kind(Kind::Float).unsqueeze(-1);
+    let rel_pos = row.narrow(-1, 0, 2) / s.near;
+    let rel_vel = (row.narrow(-1, 2, 2) - own_vel) / s.speed;
+    let surface = d.unsqueeze(-1) - row.narrow(-1, 4, 1) - own_radius;
+    let prox = (surface / -PROXIMITY_RANGE + 1.0).clamp(0.0, 1.0);
+    Tensor::cat(&[rel_pos, rel_vel, prox, present.shallow_clone()], -1) * &present
+}
+
+/// Rescales a batch and computes the explicit local features.
+pub fn scale(batch: &ObsBatch, s: &InputScales) -> Scaled {
+    let sz = batch.robots.size();
+    let (h, r) = (sz[1], sz[2]);
+    let r_pos = batch.robots.narrow(-1, 0, 2) / s.near;
+    let r_vel = batch.robots.narrow(-1, 2, 2) / s.speed;
+    let r_rad = batch.robots.narrow(-1, 4, 1);
+    let (t_dir, t_dist) = direction(&batch.robots.narrow(-1, 5, 2));
+    let r_rest = batch.robots.narrow(-1, 7, sz[3] - 7);
+    let robots = Tensor::cat(&[r_pos, r_vel, r_rad, t_dir.shallow_clone(), t_dist / s.far, r_rest], -1);
+    let humans =
+        Tensor::cat(&[batch.humans.narrow(-1, 0, 2) / s.near, batch.humans.narrow(-1, 2, 2) / s.speed, batch.humans.narrow(-1, 4, 1)], -1);
+    let (p_dir, p_dist) = direction(&batch.pois.narrow(-1, 0, 2));
+    let pois = Tensor::cat(&[batch.pois.narrow(-1, 0, 2) / s.far, p_dir, p_dist / s.far, batch.pois.narrow(-1, 2, 3)], -1);
+
+    // Explicit local features, current frame.
+    let now = batch.robots.select(1, h - 1);
+    let me = now.select(1, 0);
+    let own_vel = me.narrow(-1, 2, 2);
+    let own_radius = me.narrow(-1, 4, 1);
+    let (dir, dist) = direction(&me.narrow(-1, 5, 2));
+    let has_target = me.narrow(-1, 7, 1);
+    let mates = now.narrow(1, 1, r - 1);
+    let mate_valid = batch.robot_mask.select(1, h - 1).narrow(1, 1, r - 1);
+    let ped = batch.humans.select(1, h - 1);
+    let ped_valid = batch.human_mask.select(1, h - 1);
+    let local = Tensor::cat(
+        &[
+            &own_vel / s.speed,
+            dir,
+            dist / s.far,
+            has_target,
+            nearest(&mates, &mate_valid, &own_vel, &own_radius, s),
+            nearest(&ped, &ped_valid, &own_vel, &own_radius, s),
+        ],
+        -1,
+    );
+    Scaled { robots, humans, pois, local }
+}
+
+/// Per-column factors of a critic input (global state, then the robot
+/// one-hot): positions and targets ÷ far, velocities ÷ speed, flags × 1.
+pub fn critic_scale(layout: &ObsLayout, s: &InputScales) -> Vec<f32> {
+    let (far, speed) = ((1.0 / s.far) as f32, (1.0 / s.speed) as f32);
+    let mut v = vec![1.0f32];
+    for _ in 0..layout.robot_capacity {
+        v.extend_from_slice(&[far, far, speed, speed, far, far, 1.0, 1.0]);
+    }
+    for _ in 0..layout.human_capacity {
+        v.extend_from_slice(&[far, far, speed, speed, 1.0]);
+    }
+    for _ in 0..layout.poi_capacity {
+        v.extend_from_slice(&[far, far, 1.0, 1.0]);
+    }
+    debug_assert_eq!(
+        v.len(),
+        1 + layout.robot_capacity * STATE_ROBOT + layout.human_capacity * STATE_HUMAN + layout.poi_capacity * STATE_POI
+    );
+    v.extend(std::iter::repeat_n(1.0, layout.robot_capacity));
+    v
+}

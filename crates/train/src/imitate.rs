@@ -1,0 +1,282 @@
+//! Imitation warm start (CrowdNav's recipe before RL): demonstrations from a
+//! classical method, then behaviour cloning of both heads and regression of
+//! both critics on the demonstrations' discounted returns.
+//!
+//! - Macro head: cross-entropy against the allocator's choice at every
+//!   decision step (RTA-SAMARL, whose allocation is not learned, skips it).
+//! - Local head: mean squared error of the Gaussian mean against the
+//!   planner's velocity (clipped to v_pref, in units of v_pref); the log-std
+//!   keeps its initial value, so RL starts with the configured noise.
+//! - Critics: the Monte-Carlo return G_t = Σ γ^k r_{t+k} of each robot
+//!   (the time limit ends the return, as in the trainer) normalised by the
+//!   trainer's value norms, which are first fitted to those returns. The
+//!   macro critic is trained on the decision steps (its value of a decision
+//!   state is the same G_t).
+//!
+//! Demonstration scenarios are training-split seeds of the run's seed at
+//! indices from [`DEMO_SCENARIO_OFFSET`] on, so they never coincide with the
+//! rollout scenarios, nor with validation or test ones.
+
+use hsam_baselines::{BaselineConfig, Method};
+use hsam_eval::{Split, scenario_seed};
+use hsam_policy::model::categorical_log_prob_entropy;
+use hsam_policy::{ObsBatch, critic_input_into, critic_input_len};
+use hsam_sim::obs::{self, ObsLayout, Observation};
+use hsam_sim::{Action, Controller, Env, SimConfig};
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use crate::adam::Adam;
+use crate::ppo::huber;
+use crate::trainer::{TrainError, Trainer};
+
+/// Huber threshold of the critic regression (normalised units): the few
+/// collision returns (≈ −250 against ≈ +80) would otherwise dominate it.
+const CRITIC_HUBER: f64 = 1.0;
+
+/// Scenario indices of demonstrations start here (rollouts count from 0).
+pub const DEMO_SCENARIO_OFFSET: u64 = 1 << 40;
+
+/// One robot-step of a demonstration.
+pub struct DemoStep {
+    pub obs: Observation,
+    pub critic: Vec<f32>,
+    /// The demonstrator's velocity (m/s), clipped to v_pref.
+    pub velocity: [f32; 2],
+    /// The demonstrator's macro-action, at decision steps.
+    pub target: Option<i64>,
+    /// Discounted return from this step on.
+    pub ret: f32,
+}
+
+/// Demonstrations, grouped by episode (for a held-out split).
+pub struct Demos {
+    pub method: Method,
+    pub episodes: Vec<Vec<DemoStep>>,
+}
+
+/// Plays `episodes` episodes of `method` and records every robot-step.
+pub fn collect(
+    sim: &SimConfig,
+    baselines: &BaselineConfig,
+    method: Method,
+    seed: u64,
+    episodes: usize,
+    gamma: f64,
+) -> Result<Demos, TrainError> {
+    let layout = ObsLayout::new(sim);
+    let n = sim.robots.count;
+    let v_max = sim.robots.v_pref;
+    let mut out = Vec::with_capacity(episodes);
+    let mut state = Vec::new();
+    for e in 0..episodes {
+        let s = scenario_seed(Split::Train, seed, DEMO_SCENARIO_OFFSET + e as u64);
+        let mut env = Env::new(sim.clone(), s)?;
+        let mut ctrl = method.build(baselines);
+        ctrl.reset(&env, s).map_err(|e| TrainError::Checkpoint(format!("demonstrator {}: {e}", method.name())))?;
+        let mut steps: Vec<Vec<DemoStep>> = (0..n).map(|_| Vec::new()).collect();
+        let mut rewards: Vec<Vec<f64>> = (0..n).map(|_| Vec::new()).collect();
+        let mut action = Action::zeros(n);
+        while !env.is_done() {
+            action.clear(n);
+            ctrl.act(&env, &mut action).map_err(|e| TrainError::Checkpoint(format!("demonstrator {}: {e}", method.name())))?;
+            obs::global_state_into(&env, &layout, &mut state);
+            for (i, robot_steps) in steps.iter_mut().enumerate() {
+                let mut o = Observation::new(&layout);
+                obs::observe_into(&env, &layout, i, &mut o);
+                let mut c = Vec::with_capacity(critic_input_len(&layout));
+                critic_input_into(&state, i, &layout, &mut c);
+                let v = action.velocities[i].clamp_length_max(v_max);
+                let target = if o.needs_decision { action.targets[i].map(|t| t as i64) } else { None };
+                robot_steps.push(DemoStep { obs: o, critic: c, velocity: [v.x as f32, v.y as f32], target, ret: 0.0 });
+            }
+            let outcome = env.step(&action)?;
+            for (r, &x) in rewards.iter_mut().zip(&outcome.rewards) {
+                r.push(x);
+            }
+        }
+        let mut episode = Vec::new();
+        for (mut robot_steps, r) in steps.into_iter().zip(rewards) {
+            let mut g = 0.0;
+            for (s, &r) in robot_steps.iter_mut().zip(&r).rev() {
+                g = r + gamma * g;
+                s.ret = g as f32;
+            }
+            episode.append(&mut robot_steps);
+        }
+        out.push(episode);
+    }
+    Ok(Demos { method, episodes: out })
+}
+
+/// Behaviour-cloning settings (`[train.imitation]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImitationConfig {
+    /// Demonstration episodes (CrowdNav: 3,000; `--demos` overrides).
+    #[serde(default = "d_episodes")]
+    pub episodes: usize,
+    /// Passes over the demonstrations.
+    #[serde(default = "d_epochs")]
+    pub epochs: usize,
+    /// Robot-steps per gradient step.
+    #[serde(default = "d_batch")]
+    pub batch_size: usize,
+    /// Adam learning rate of behaviour cloning.
+    #[serde(default = "d_lr")]
+    pub learning_rate: f64,
+    /// Share of demonstration episodes held out to measure agreement.
+    #[serde(default = "d_held_out")]
+    pub held_out: f64,
+}
+
+fn d_episodes() -> usize {
+    200
+}
+fn d_epochs() -> usize {
+    10
+}
+fn d_batch() -> usize {
+    512
+}
+fn d_lr() -> f64 {
+    1e-3
+}
+fn d_held_out() -> f64 {
+    0.1
+}
+
+impl Default for ImitationConfig {
+    fn default() -> Self {
+        Self { episodes: d_episodes(), epochs: d_epochs(), batch_size: d_batch(), learning_rate: d_lr(), held_out: d_held_out() }
+    }
+}
+
+/// What behaviour cloning reached, on the held-out demonstration episodes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ImitationReport {
+    /// The demonstrator (a classical method's name).
+    pub demonstrator: String,
+    pub episodes: usize,
+    pub robot_steps: usize,
+    pub epochs: usize,
+    /// Share of held-out decisions where the greedy macro choice equals the demonstrator's (NaN without decisions).
+    pub macro_agreement: f64,
+    /// Mean |v_policy − v_demo| (m/s) on held-out robot-steps.
+    pub local_velocity_error: f64,
+    /// Explained variance of the local critic on held-out returns.
+    pub local_explained_variance: f64,
+    /// Wall-clock seconds of collection and cloning.
+    pub seconds: f64,
+}
+
+impl Trainer {
+    /// Behaviour-clones the demonstrations into the networks (see the module
+    /// doc); the trainer's own Adam state is left untouched (BC has its own).
+    pub fn imitate(&mut self, demos: &Demos, cfg: &ImitationConfig) -> Result<ImitationReport, TrainError> {
+        let start = std::time::Instant::now();
+        let held = ((demos.episodes.len() as f64 * cfg.held_out).round() as usize).min(demos.episodes.len().saturating_sub(1));
+        let (test_eps, train_eps) = demos.episodes.split_at(held);
+        let train: Vec<&DemoStep> = train_eps.iter().flatten().collect();
+        let test: Vec<&DemoStep> = test_eps.iter().flatten().collect();
+        let returns: Vec<f32> = train.iter().map(|s| s.ret).collect();
+        self.local_norm.update(&returns);
+        let decision_returns: Vec<f32> = train.iter().filter(|s| s.target.is_some()).map(|s| s.ret).collect();
+        self.macro_norm.update(&decision_returns);
+
+        let learn_macro = self.method.learns_allocation();
+        let mut opt = Adam::new(&self.vs, cfg.learning_rate, self.train.adam_eps);
+        let mut idx: Vec<usize> = (0..train.len()).collect();
+        let decisions: Vec<usize> = (0..train.len()).filter(|&i| train[i].target.is_some()).collect();
+        let mut didx = decisions.clone();
+        let bs = cfg.batch_size.max(1);
+        for _epoch in 0..cfg.epochs {
+            idx.shuffle(&mut self.rng);
+            didx.shuffle(&mut self.rng);
+            let batches = idx.len().div_ceil(bs);
+            for b in 0..batches {
+                let li = &idx[b * bs..((b + 1) * bs).min(idx.len())];
+                let mi = &didx[b * didx.len() / batches..(b + 1) * didx.len() / batches];
+                let loss = self.imitation_loss(&train, li, mi, learn_macro);
+                let value = loss.double_value(&[]);
+                if !value.is_finite() {
+                    return Err(TrainError::NonFinite { iteration: 0, what: format!("behaviour-cloning loss {value}") });
+                }
+                opt.zero_grad();
+                loss.backward();
+                opt.step(self.train.max_grad_norm);
+            }
+        }
+        let (macro_agreement, local_velocity_error, local_explained_variance) = self.imitation_agreement(&test)?;
+        Ok(ImitationReport {
+            demonstrator: demos.method.name().to_string(),
+            episodes: demos.episodes.len(),
+            robot_steps: train.len() + test.len(),
+            epochs: cfg.epochs,
+            macro_agreement,
+            local_velocity_error,
+            local_explained_variance,
+            seconds: start.elapsed().as_secs_f64(),
+        })
+    }
+
+    fn demo_batch(&self, steps: &[&DemoStep], at: &[usize]) -> (ObsBatch, Tensor) {
+        let batch = ObsBatch::new(&at.iter().map(|&i| &steps[i].obs).collect::<Vec<_>>(), self.layout(), self.device);
+        let w = critic_input_len(self.layout()) as i64;
+        let flat: Vec<f32> = at.iter().flat_map(|&i| steps[i].critic.iter().copied()).collect();
+        (batch, Tensor::from_slice(&flat).view([-1, w]).to_device(self.device))
+    }
+
+    fn imitation_loss(&self, steps: &[&DemoStep], li: &[usize], mi: &[usize], learn_macro: bool) -> Tensor {
+        let dev = self.device;
+        let speed = self.sim.robots.v_pref;
+        let (batch, critic) = self.demo_batch(steps, li);
+        let out = self.net.actor(&batch);
+        let v = Tensor::from_slice(&li.iter().flat_map(|&i| steps[i].velocity).collect::<Vec<f32>>()).view([-1, 2]).to_device(dev);
+        let local = ((&out.local_mean - v) / speed).square().sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float);
+        let (_, v_local) = self.net.values(&critic);
+        let target = Tensor::from_slice(&li.iter().map(|&i| self.local_norm.normalize(steps[i].ret)).collect::<Vec<f32>>()).to_device(dev);
+        let mut loss = local + huber(&(v_local - target), CRITIC_HUBER).mean(Kind::Float);
+        if !mi.is_empty() {
+            let (batch, critic) = self.demo_batch(steps, mi);
+            if learn_macro {
+                let out = self.net.actor(&batch);
+                let a = Tensor::from_slice(&mi.iter().map(|&i| steps[i].target.unwrap_or(0)).collect::<Vec<i64>>()).to_device(dev);
+                let (lp, _) = categorical_log_prob_entropy(&out.macro_logits, &a);
+                loss -= lp.mean(Kind::Float);
+            }
+            let (v_macro, _) = self.net.values(&critic);
+            let target =
+                Tensor::from_slice(&mi.iter().map(|&i| self.macro_norm.normalize(steps[i].ret)).collect::<Vec<f32>>()).to_device(dev);
+            loss += huber(&(v_macro - target), CRITIC_HUBER).mean(Kind::Float);
+        }
+        loss
+    }
+
+    /// (macro agreement, mean velocity error, local critic explained variance) on `steps`.
+    fn imitation_agreement(&self, steps: &[&DemoStep]) -> Result<(f64, f64, f64), TrainError> {
+        let (mut agree, mut decisions, mut err) = (0usize, 0usize, 0.0f64);
+        let (mut values, mut rets) = (Vec::new(), Vec::new());
+        for chunk in (0..steps.len()).collect::<Vec<_>>().chunks(1024) {
+            let (batch, critic) = self.demo_batch(steps, chunk);
+            let (out, (_, v)) = tch::no_grad(|| (self.net.actor(&batch), self.net.values(&critic)));
+            let mean: Vec<f32> = out.local_mean.to_kind(Kind::Float).view([-1]).try_into()?;
+            let best: Vec<i64> = out.macro_logits.argmax(-1, false).try_into()?;
+            let v: Vec<f32> = v.to_kind(Kind::Float).try_into()?;
+            for (k, &i) in chunk.iter().enumerate() {
+                let s = steps[i];
+                err += f64::from(((mean[2 * k] - s.velocity[0]).powi(2) + (mean[2 * k + 1] - s.velocity[1]).powi(2)).sqrt());
+                if let Some(t) = s.target {
+                    decisions += 1;
+                    agree += usize::from(best[k] == t);
+                }
+                values.push(self.local_norm.denormalize(v[k]));
+                rets.push(s.ret);
+            }
+        }
+        let n = steps.len().max(1) as f64;
+        let agreement = if decisions == 0 { f64::NAN } else { agree as f64 / decisions as f64 };
+        Ok((agreement, err / n, crate::ppo::explained_variance(&values, &rets)))
+    }
+}
