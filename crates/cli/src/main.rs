@@ -3,6 +3,7 @@
 
 mod bench;
 mod files;
+mod learn_bench;
 mod train_cmd;
 
 use std::path::PathBuf;
@@ -147,6 +148,8 @@ enum BenchWhat {
     Train(bench::TrainBenchArgs),
     /// shared/bench/torch_reference.py's fixed workload on our stack (tch).
     Workload(bench::WorkloadArgs),
+    /// The learning benchmark: train seeds, evaluate the final checkpoints on test scenarios.
+    Learn(learn_bench::LearnBenchArgs),
 }
 
 #[derive(Args)]
@@ -164,6 +167,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => match a.what {
             BenchWhat::Sim(s) => bench::sim(s),
             BenchWhat::Train(s) => bench::train(s),
+            BenchWhat::Learn(s) => learn_bench::learn(s),
             BenchWhat::Workload(s) => bench::workload(s),
         },
         Command::CheckConfig(a) => check_config(a),

@@ -100,7 +100,7 @@ pub enum Init {
     Imitate(hsam_baselines::Method),
 }
 
-fn parse_init(s: &str) -> Result<Init, String> {
+pub fn parse_init(s: &str) -> Result<Init, String> {
     match s.split_once(':') {
         None if s == "scratch" => Ok(Init::Scratch),
         Some(("imitate", m)) => m.parse().map(Init::Imitate).map_err(|e| format!("{e}")),
@@ -191,7 +191,7 @@ fn csv_of(rows: &[LogRow]) -> Result<String> {
     Ok(String::from_utf8_lossy(&bytes).into_owned())
 }
 
-fn read_log(path: &std::path::Path, up_to: u64) -> Result<Vec<LogRow>> {
+pub fn read_log(path: &std::path::Path, up_to: u64) -> Result<Vec<LogRow>> {
     if !path.exists() {
         return Ok(Vec::new());
     }

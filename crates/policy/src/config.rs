@@ -75,10 +75,10 @@ pub struct PolicyConfig {
     /// Initial log standard deviation of the local-action Gaussian (−1: 0.37 m/s).
     #[serde(default = "d_log_std")]
     pub init_log_std: f64,
-    /// Lower bound of the local log-std (−3: 0.05 m/s).
+    /// Lower bound of the local log-std (−2.5: 0.08 m/s).
     #[serde(default = "d_log_std_min")]
     pub log_std_min: f64,
-    /// Upper bound of the local log-std (−0.5: 0.61 m/s); noise beyond is clipped away by the env.
+    /// Upper bound of the local log-std (−0.7: 0.50 m/s); noise beyond is clipped away by the env.
     #[serde(default = "d_log_std_max")]
     pub log_std_max: f64,
     #[serde(default)]
@@ -136,10 +136,10 @@ fn d_log_std() -> f64 {
     -1.0
 }
 fn d_log_std_min() -> f64 {
-    -3.0
+    -2.5
 }
 fn d_log_std_max() -> f64 {
-    -0.5
+    -0.7
 }
 fn d_k() -> i64 {
     3

@@ -133,8 +133,9 @@ pub fn scale(batch: &ObsBatch, s: &InputScales) -> Scaled {
     Scaled { robots, humans, pois, local }
 }
 
-/// Per-column factors of a critic input (global state, then the robot
-/// one-hot): positions and targets ÷ far, velocities ÷ speed, flags × 1.
+/// Per-column factors of a critic input (global state, the robot one-hot,
+/// the robot's view): positions, targets, offsets and distances ÷ far,
+/// velocities ÷ speed, flags × 1.
 pub fn critic_scale(layout: &ObsLayout, s: &InputScales) -> Vec<f32> {
     let (far, speed) = ((1.0 / s.far) as f32, (1.0 / s.speed) as f32);
     let mut v = vec![1.0f32];
@@ -152,5 +153,6 @@ pub fn critic_scale(layout: &ObsLayout, s: &InputScales) -> Vec<f32> {
         1 + layout.robot_capacity * STATE_ROBOT + layout.human_capacity * STATE_HUMAN + layout.poi_capacity * STATE_POI
     );
     v.extend(std::iter::repeat_n(1.0, layout.robot_capacity));
+    v.extend(std::iter::repeat_n(far, 3 * (1 + layout.robot_capacity + layout.human_capacity + layout.poi_capacity)));
     v
 }

@@ -32,8 +32,9 @@ const ACTOR_GAIN: f64 = 0.01;
 const MASKED_LOGIT: f64 = -1e9;
 
 /// Hidden → hidden → out MLP with tanh activations (on-policy MAPPO style).
-/// The first layer has gain 1 (its inputs are O(1), so pre-activations stay
-/// in tanh's linear range), the second √2, the output `out_gain`.
+/// The first layer has gain 1/√2 (its inputs have unit variance at most, so
+/// pre-activations have std ≤ 0.71 and stay in tanh's linear range), the
+/// second √2, the output `out_gain`.
 #[derive(Debug)]
 pub struct Mlp {
     l1: nn::Linear,
@@ -45,7 +46,7 @@ impl Mlp {
     pub fn new(vs: &nn::Path, i: i64, hidden: i64, o: i64, out_gain: f64) -> Self {
         let g = 2f64.sqrt();
         Self {
-            l1: linear(vs / "l1", i, hidden, 1.0),
+            l1: linear(vs / "l1", i, hidden, std::f64::consts::FRAC_1_SQRT_2),
             l2: linear(vs / "l2", hidden, hidden, g),
             out: linear(vs / "out", hidden, o, out_gain),
         }
@@ -293,19 +294,51 @@ impl ActorCritic {
     }
 }
 
-/// Length of a critic input: the global state, then a one-hot of the robot
-/// whose value it is (robots get different rewards, so one global state
-/// must map to per-robot values).
+/// Length of a critic input: the global state, a one-hot of the robot whose
+/// value it is (robots get different rewards, so one global state must map
+/// to per-robot values), then that robot's view of the state (MAPPO's
+/// agent-specific global state): its target's offset and distance, and
+/// every other robot's, pedestrian's and POI's offset and distance (zeros
+/// for absent slots). Offsets and distances are in metres like the state;
+/// [`ActorCritic::values`] scales them.
 pub fn critic_input_len(layout: &ObsLayout) -> usize {
-    layout.state_len() + layout.robot_capacity
+    layout.state_len() + layout.robot_capacity + 3 * (1 + layout.robot_capacity + layout.human_capacity + layout.poi_capacity)
 }
 
 /// Writes robot `robot`'s critic input from the global `state`.
 pub fn critic_input_into(state: &[f32], robot: usize, layout: &ObsLayout, out: &mut Vec<f32>) {
+    use hsam_sim::obs::{STATE_HUMAN, STATE_POI, STATE_ROBOT};
     out.clear();
     out.extend_from_slice(state);
-    out.resize(critic_input_len(layout), 0.0);
+    out.resize(layout.state_len() + layout.robot_capacity, 0.0);
     out[layout.state_len() + robot] = 1.0;
+    let at = |slot: &[f32]| (slot[0], slot[1]);
+    let rel = |out: &mut Vec<f32>, p: (f32, f32), from: (f32, f32), present: bool| {
+        let (dx, dy) = (p.0 - from.0, p.1 - from.1);
+        if present {
+            out.extend_from_slice(&[dx, dy, (dx * dx + dy * dy).sqrt()]);
+        } else {
+            out.extend_from_slice(&[0.0, 0.0, 0.0]);
+        }
+    };
+    let robots = &state[1..1 + layout.robot_capacity * STATE_ROBOT];
+    let me = &robots[robot * STATE_ROBOT..(robot + 1) * STATE_ROBOT];
+    let origin = at(me);
+    rel(out, (me[4], me[5]), origin, me[6] > 0.5);
+    for j in 0..layout.robot_capacity {
+        let r = &robots[j * STATE_ROBOT..(j + 1) * STATE_ROBOT];
+        rel(out, at(r), origin, j != robot && r[7] > 0.5);
+    }
+    let humans = &state[1 + layout.robot_capacity * STATE_ROBOT..];
+    for j in 0..layout.human_capacity {
+        let h = &humans[j * STATE_HUMAN..(j + 1) * STATE_HUMAN];
+        rel(out, at(h), origin, h[4] > 0.5);
+    }
+    let pois = &humans[layout.human_capacity * STATE_HUMAN..];
+    for j in 0..layout.poi_capacity {
+        let p = &pois[j * STATE_POI..(j + 1) * STATE_POI];
+        rel(out, at(p), origin, p[3] > 0.5);
+    }
 }
 
 /// Log-probability and entropy of a masked categorical.
@@ -496,6 +529,27 @@ mod tests {
                 assert!(d.ego_attention_entropy >= 0.5, "{method:?}: ego attention entropy {}", d.ego_attention_entropy);
             }
         }
+    }
+
+    #[test]
+    fn critic_input_carries_the_robots_own_view() {
+        let layout = ObsLayout { history: 1, robot_capacity: 2, human_capacity: 2, poi_capacity: 1 };
+        // time; robot 0 at (1, 1) aiming at (4, 5); robot 1 at (1, 3), no target;
+        // pedestrian 0 at (1, -2), pedestrian slot 1 padding; POI at (4, 5).
+        let mut state = vec![0.5];
+        state.extend([1.0, 1.0, 0.0, 0.0, 4.0, 5.0, 1.0, 1.0, 1.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+        state.extend([1.0, -2.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        state.extend([4.0, 5.0, 0.0, 1.0]);
+        assert_eq!(state.len(), layout.state_len());
+        let mut c = Vec::new();
+        critic_input_into(&state, 0, &layout, &mut c);
+        assert_eq!(c.len(), critic_input_len(&layout));
+        let view = &c[layout.state_len()..];
+        #[rustfmt::skip]
+        let expect = [1.0, 0.0, /* target */ 3.0, 4.0, 5.0, /* me */ 0.0, 0.0, 0.0, /* robot 1 */ 0.0, 2.0, 2.0,
+            /* pedestrians */ 0.0, -3.0, 3.0, 0.0, 0.0, 0.0, /* POI */ 3.0, 4.0, 5.0];
+        assert_eq!(view, expect);
+        assert_eq!(features::critic_scale(&layout, &InputScales { near: 10.0, far: 25.0, speed: 1.0 }).len(), c.len());
     }
 
     #[test]

@@ -31,6 +31,25 @@ pub struct SimConfig {
     /// What a collision does to the episode.
     #[serde(default)]
     pub on_collision: CollisionRule,
+    /// Extra decision steps (reallocation) besides the start and visits.
+    #[serde(default)]
+    pub decisions: DecisionConfig,
+}
+
+/// When a robot that still has an unvisited target gets a decision step
+/// (it may keep its target or take another). By default neither trigger is
+/// on, so a robot is asked only at the start and when its target is visited.
+/// Not yet enabled in the shipped configs: no measurement has chosen values.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DecisionConfig {
+    /// A decision when a pedestrian comes within this distance (m, centre
+    /// to POI) of the robot's target, on the step it enters; absent: never.
+    #[serde(default)]
+    pub pedestrian_near_target: Option<f64>,
+    /// A decision every this many seconds (rounded to whole steps); absent: never.
+    #[serde(default)]
+    pub interval: Option<f64>,
 }
 
 /// What happens after a collision.
@@ -508,6 +527,15 @@ impl SimConfig {
         non_negative("reward.discomfort_dist", w.discomfort_dist)?;
         non_negative("reward.time_penalty", w.time_penalty)?;
 
+        if let Some(d) = self.decisions.pedestrian_near_target {
+            positive("decisions.pedestrian_near_target", d)?;
+        }
+        if let Some(iv) = self.decisions.interval {
+            positive("decisions.interval", iv)?;
+            if iv < self.time_step {
+                return Err(err("decisions.interval", "at least one time step", iv));
+            }
+        }
         let o = &self.observation;
         if o.history == 0 {
             return Err(err("observation.history", "at least 1 frame", 0));

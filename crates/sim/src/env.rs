@@ -41,6 +41,9 @@ pub struct Robot {
     pub needs_decision: bool,
     /// Distance driven so far (m).
     pub path_length: f64,
+    /// Whether a pedestrian was within `decisions.pedestrian_near_target`
+    /// of this robot's target after the last step (the trigger is its rising edge).
+    pub pedestrian_near_target: bool,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -188,7 +191,14 @@ impl Env {
         env.robots = scenario
             .robots
             .iter()
-            .map(|&p| Robot { position: p, velocity: DVec2::ZERO, target: None, needs_decision: true, path_length: 0.0 })
+            .map(|&p| Robot {
+                position: p,
+                velocity: DVec2::ZERO,
+                target: None,
+                needs_decision: true,
+                path_length: 0.0,
+                pedestrian_near_target: false,
+            })
             .collect();
         env.humans = scenario.humans.iter().map(|&(p, g, v)| Human { position: p, velocity: DVec2::ZERO, goal: g, v_pref: v }).collect();
         env.pois = scenario.pois.iter().map(|&p| Poi { position: p, visited_by: None }).collect();
@@ -240,7 +250,14 @@ impl Env {
             }
             let p = placed.ok_or_else(|| self.placement_error(&format!("robot {i}")))?;
             self.robot_starts.push(p);
-            self.robots.push(Robot { position: p, velocity: DVec2::ZERO, target: None, needs_decision: true, path_length: 0.0 });
+            self.robots.push(Robot {
+                position: p,
+                velocity: DVec2::ZERO,
+                target: None,
+                needs_decision: true,
+                path_length: 0.0,
+                pedestrian_near_target: false,
+            });
         }
         Ok(())
     }
@@ -413,9 +430,20 @@ impl Env {
         out.truncated = !out.terminated && self.step >= self.cfg.max_steps();
         self.done = out.terminated || out.truncated;
         let any_left = self.pois.iter().any(|p| p.visited_by.is_none());
+        let dc = &self.cfg.decisions;
+        let every = dc.interval.map(|iv| ((iv / dt).round() as u32).max(1));
         for robot in &mut self.robots {
             let free = robot.target.is_none_or(|t| self.pois[t].visited_by.is_some());
-            robot.needs_decision = !self.done && any_left && free;
+            // Reallocation: a pedestrian newly near the current target, or the interval.
+            let mut replan = false;
+            let near = match (robot.target, dc.pedestrian_near_target) {
+                (Some(t), Some(d)) if !free => self.humans.iter().any(|h| h.position.distance(self.pois[t].position) <= d),
+                _ => false,
+            };
+            replan |= near && !robot.pedestrian_near_target;
+            robot.pedestrian_near_target = near;
+            replan |= !free && every.is_some_and(|k| self.step.is_multiple_of(k));
+            robot.needs_decision = !self.done && any_left && (free || replan);
             if free && !any_left {
                 robot.target = None;
             }

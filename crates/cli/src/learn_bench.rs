@@ -1,0 +1,265 @@
+//! `hsam bench learn`: the learning benchmark. Trains `--seeds` runs of a
+//! method (side by side, one libtorch thread each, as `hsam train`
+//! subprocesses; a run already in OUT resumes, a finished one is kept),
+//! evaluates every final checkpoint and the classical baselines on the same
+//! test scenarios, and writes per-seed and pooled results.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use hsam_baselines::Method;
+use hsam_eval::{EpisodeMetrics, Split, Stat, Summary, scenario_seeds};
+use hsam_policy::LearnedMethod;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::files::{Experiment, load_policy, read_checkpoint_meta, write_atomic};
+use crate::train_cmd::{Init, LogRow, parse_init, read_log};
+
+#[derive(Args)]
+pub struct LearnBenchArgs {
+    /// Experiment file.
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+    /// hyper-samarl, mlp-samarl or rta-samarl.
+    #[arg(long, value_parser = |s: &str| s.parse::<LearnedMethod>())]
+    method: LearnedMethod,
+    /// Environment steps per run.
+    #[arg(long, default_value_t = 1_000_000)]
+    steps: u64,
+    /// Runs with seeds 0..N.
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// `scratch` (the paper's recipe) or `imitate:METHOD`.
+    #[arg(long, value_parser = parse_init, default_value = "scratch")]
+    init: Init,
+    /// Demonstration episodes for --init imitate:METHOD.
+    #[arg(long)]
+    demos: Option<usize>,
+    /// Test episodes per checkpoint and baseline.
+    #[arg(long, default_value_t = 500)]
+    episodes: usize,
+    /// Base seed of the test scenarios.
+    #[arg(long, default_value_t = 0)]
+    eval_seed: u64,
+    /// Classical methods evaluated on the same scenarios (repeatable).
+    #[arg(long = "baseline", default_values_t = [Method::GreedyOrca, Method::RtaOrca])]
+    baselines: Vec<Method>,
+    /// Training runs at once.
+    #[arg(long, default_value_t = 2)]
+    jobs: usize,
+    /// Run directories seed-<s>/ and learn.{json,md} go here.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+}
+
+/// Aggregates reported per seed, pooled and per baseline.
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    pub name: String,
+    pub episodes: usize,
+    pub allocation_score: Stat,
+    pub social_score: Stat,
+    pub success_rate: Stat,
+    pub collision_rate: Stat,
+    pub collision_rate_human: Stat,
+    pub collision_rate_robot: Stat,
+    pub collision_rate_obstacle: Stat,
+    pub timeout_rate: Stat,
+}
+
+impl Row {
+    fn of(name: &str, s: &Summary) -> Self {
+        Self {
+            name: name.to_string(),
+            episodes: s.episodes,
+            allocation_score: s.allocation_score,
+            social_score: s.social_score,
+            success_rate: s.success_rate,
+            collision_rate: s.collision_rate,
+            collision_rate_human: s.collision_rate_human,
+            collision_rate_robot: s.collision_rate_robot,
+            collision_rate_obstacle: s.collision_rate_obstacle,
+            timeout_rate: s.timeout_rate,
+        }
+    }
+}
+
+/// One training run's end state.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunRow {
+    pub seed: u64,
+    pub env_steps: u64,
+    /// Seconds in training iterations (rollout + update), from the log.
+    pub train_seconds: f64,
+    /// Mean over the last 5 logged iterations.
+    pub local_explained_variance: f64,
+    pub macro_explained_variance: f64,
+    pub result: Row,
+}
+
+#[derive(Debug, Serialize)]
+pub struct LearnReport {
+    pub config: String,
+    pub method: String,
+    pub init: String,
+    pub steps: u64,
+    pub test_episodes: usize,
+    pub eval_seed: u64,
+    pub runs: Vec<RunRow>,
+    pub pooled: Row,
+    pub baselines: Vec<Row>,
+}
+
+fn init_name(i: Init) -> String {
+    match i {
+        Init::Scratch => "scratch".to_string(),
+        Init::Imitate(m) => format!("imitate:{}", m.name()),
+    }
+}
+
+fn train_run(a: &LearnBenchArgs, seed: u64, dir: &Path) -> Result<()> {
+    if let Ok(meta) = read_checkpoint_meta(dir) {
+        if meta.state.env_steps >= a.steps {
+            eprintln!("seed {seed}: {} already trained to {} env steps", dir.display(), meta.state.env_steps);
+            return Ok(());
+        }
+    }
+    let exe = std::env::current_exe().context("cannot find the hsam executable")?;
+    let mut cmd = Command::new(exe);
+    cmd.arg("train").args(["--steps", &a.steps.to_string(), "--threads", "1", "--quiet"]);
+    if dir.join("checkpoint.json").exists() {
+        cmd.arg("--resume").arg(dir);
+    } else {
+        cmd.arg("--config").arg(&a.config).args(["--method", a.method.name(), "--seed", &seed.to_string(), "--init", &init_name(a.init)]);
+        if let Some(n) = a.demos {
+            cmd.args(["--demos", &n.to_string()]);
+        }
+        cmd.arg("--out").arg(dir);
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let log = std::fs::File::create(dir.join("train.out")).with_context(|| format!("cannot write {}", dir.join("train.out").display()))?;
+    let status = cmd.stderr(log).status().context("cannot start hsam train")?;
+    if !status.success() {
+        bail!("seed {seed}: hsam train failed ({status}); see {}", dir.join("train.out").display());
+    }
+    Ok(())
+}
+
+fn tail_mean(rows: &[LogRow], pick: impl Fn(&LogRow) -> Option<f64>) -> f64 {
+    let v: Vec<f64> = rows.iter().rev().take(5).filter_map(pick).filter(|x| x.is_finite()).collect();
+    if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
+}
+
+fn cell(s: &Stat, digits: usize) -> String {
+    format!("{:.d$} ± {:.d$}", s.mean, s.ci95, d = digits)
+}
+
+fn markdown(r: &LearnReport) -> String {
+    let mut out = format!(
+        "# Learning benchmark: {} ({}) on {}, {} env steps, {} test episodes (base seed {})\n\n",
+        r.method, r.init, r.config, r.steps, r.test_episodes, r.eval_seed
+    );
+    out.push_str("| run | AS | SS | success | collision | coll. ped. | coll. robot | timeout | EV local | EV macro | train s |\n");
+    out.push_str("|---|---|---|---|---|---|---|---|---|---|---|\n");
+    let line = |name: &str, x: &Row, ev: Option<(f64, f64, f64)>| {
+        let (el, em, sec) = ev.map_or(("".to_string(), "".to_string(), "".to_string()), |(a, b, c)| {
+            (format!("{a:.2}"), format!("{b:.2}"), format!("{c:.0}"))
+        });
+        format!(
+            "| {name} | {} | {} | {} | {} | {} | {} | {} | {el} | {em} | {sec} |\n",
+            cell(&x.allocation_score, 1),
+            cell(&x.social_score, 1),
+            cell(&x.success_rate, 3),
+            cell(&x.collision_rate, 3),
+            cell(&x.collision_rate_human, 3),
+            cell(&x.collision_rate_robot, 3),
+            cell(&x.timeout_rate, 3)
+        )
+    };
+    for run in &r.runs {
+        out.push_str(&line(
+            &format!("seed {}", run.seed),
+            &run.result,
+            Some((run.local_explained_variance, run.macro_explained_variance, run.train_seconds)),
+        ));
+    }
+    out.push_str(&line("**pooled**", &r.pooled, None));
+    for b in &r.baselines {
+        out.push_str(&line(&b.name, b, None));
+    }
+    out
+}
+
+pub fn learn(a: LearnBenchArgs) -> Result<()> {
+    if a.seeds == 0 || a.jobs == 0 || a.episodes == 0 || a.steps == 0 {
+        bail!("--seeds, --jobs, --episodes and --steps: expected at least 1");
+    }
+    let exp = Experiment::load(&a.config)?;
+    let dirs: Vec<(u64, PathBuf)> = (0..a.seeds).map(|s| (s, a.out.join(format!("seed-{s}")))).collect();
+    // Train, `jobs` runs at a time.
+    for group in dirs.chunks(a.jobs) {
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = group.iter().map(|(s, d)| scope.spawn(|| train_run(&a, *s, d))).collect();
+            handles.into_iter().try_for_each(|h| h.join().map_err(|_| anyhow::anyhow!("a training thread panicked"))?)
+        })?;
+    }
+    // Evaluate every final checkpoint (one thread each) and the baselines on the same test scenarios.
+    tch::set_num_threads(1);
+    let seeds = scenario_seeds(Split::Test, a.eval_seed, a.episodes);
+    let evals: Vec<Result<Vec<EpisodeMetrics>>> = dirs
+        .par_iter()
+        .map(|(_, d)| {
+            let p = load_policy(d)?;
+            let make = || hsam_train::LearnedController::new(&p.net, hsam_train::ActionMode::Deterministic, tch::Device::Cpu);
+            Ok(hsam_eval::evaluate_serial(&exp.sim, make, &seeds, &|| {})?)
+        })
+        .collect();
+    let mut runs = Vec::new();
+    let mut pooled = Vec::new();
+    for ((seed, dir), eps) in dirs.iter().zip(evals) {
+        let eps = eps?;
+        let rows = read_log(&dir.join("train_log.csv"), u64::MAX)?;
+        let mut prev = 0u64;
+        let mut train_seconds = 0.0;
+        for r in &rows {
+            train_seconds += (r.env_steps - prev) as f64 / r.sps;
+            prev = r.env_steps;
+        }
+        let s = Summary::of(a.method.name(), &exp.sim.name, &eps);
+        runs.push(RunRow {
+            seed: *seed,
+            env_steps: rows.last().map_or(0, |r| r.env_steps),
+            train_seconds,
+            local_explained_variance: tail_mean(&rows, |r| Some(r.explained_variance)),
+            macro_explained_variance: tail_mean(&rows, |r| r.macro_explained_variance),
+            result: Row::of(&format!("seed {seed}"), &s),
+        });
+        pooled.extend(eps);
+    }
+    let pooled = Row::of("pooled", &Summary::of(a.method.name(), &exp.sim.name, &pooled));
+    let mut baselines = Vec::new();
+    for m in &a.baselines {
+        let eps = hsam_eval::evaluate(&exp.sim, || m.build(&exp.baselines), &seeds, &|| {})?;
+        baselines.push(Row::of(m.label(), &Summary::of(m.name(), &exp.sim.name, &eps)));
+    }
+    let report = LearnReport {
+        config: exp.sim.name.clone(),
+        method: a.method.name().to_string(),
+        init: init_name(a.init),
+        steps: a.steps,
+        test_episodes: a.episodes,
+        eval_seed: a.eval_seed,
+        runs,
+        pooled,
+        baselines,
+    };
+    let md = markdown(&report);
+    println!("{md}");
+    write_atomic(&a.out.join("learn.md"), md.as_bytes())?;
+    write_atomic(&a.out.join("learn.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
+    eprintln!("wrote {}/learn.{{md,json}}", a.out.display());
+    Ok(())
+}
