@@ -55,38 +55,6 @@ pub struct LearnBenchArgs {
     out: PathBuf,
 }
 
-/// Aggregates reported per seed, pooled and per baseline.
-#[derive(Clone, Debug, Serialize)]
-pub struct Row {
-    pub name: String,
-    pub episodes: usize,
-    pub allocation_score: Stat,
-    pub social_score: Stat,
-    pub success_rate: Stat,
-    pub collision_rate: Stat,
-    pub collision_rate_human: Stat,
-    pub collision_rate_robot: Stat,
-    pub collision_rate_obstacle: Stat,
-    pub timeout_rate: Stat,
-}
-
-impl Row {
-    fn of(name: &str, s: &Summary) -> Self {
-        Self {
-            name: name.to_string(),
-            episodes: s.episodes,
-            allocation_score: s.allocation_score,
-            social_score: s.social_score,
-            success_rate: s.success_rate,
-            collision_rate: s.collision_rate,
-            collision_rate_human: s.collision_rate_human,
-            collision_rate_robot: s.collision_rate_robot,
-            collision_rate_obstacle: s.collision_rate_obstacle,
-            timeout_rate: s.timeout_rate,
-        }
-    }
-}
-
 /// One training run's end state.
 #[derive(Clone, Debug, Serialize)]
 pub struct RunRow {
@@ -97,7 +65,7 @@ pub struct RunRow {
     /// Mean over the last 5 logged iterations.
     pub local_explained_variance: f64,
     pub macro_explained_variance: f64,
-    pub result: Row,
+    pub result: Summary,
 }
 
 #[derive(Debug, Serialize)]
@@ -109,8 +77,8 @@ pub struct LearnReport {
     pub test_episodes: usize,
     pub eval_seed: u64,
     pub runs: Vec<RunRow>,
-    pub pooled: Row,
-    pub baselines: Vec<Row>,
+    pub pooled: Summary,
+    pub baselines: Vec<Summary>,
 }
 
 fn init_name(i: Init) -> String {
@@ -164,7 +132,7 @@ fn markdown(r: &LearnReport) -> String {
     );
     out.push_str("| run | AS | SS | success | collision | coll. ped. | coll. robot | timeout | EV local | EV macro | train s |\n");
     out.push_str("|---|---|---|---|---|---|---|---|---|---|---|\n");
-    let line = |name: &str, x: &Row, ev: Option<(f64, f64, f64)>| {
+    let line = |name: &str, x: &Summary, ev: Option<(f64, f64, f64)>| {
         let (el, em, sec) = ev.map_or(("".to_string(), "".to_string(), "".to_string()), |(a, b, c)| {
             (format!("{a:.2}"), format!("{b:.2}"), format!("{c:.0}"))
         });
@@ -188,7 +156,8 @@ fn markdown(r: &LearnReport) -> String {
     }
     out.push_str(&line("**pooled**", &r.pooled, None));
     for b in &r.baselines {
-        out.push_str(&line(&b.name, b, None));
+        let label = b.method.parse::<Method>().map_or(b.method.as_str(), |m| m.label());
+        out.push_str(&line(label, b, None));
     }
     out
 }
@@ -235,15 +204,15 @@ pub fn learn(a: LearnBenchArgs) -> Result<()> {
             train_seconds,
             local_explained_variance: tail_mean(&rows, |r| Some(r.explained_variance)),
             macro_explained_variance: tail_mean(&rows, |r| r.macro_explained_variance),
-            result: Row::of(&format!("seed {seed}"), &s),
+            result: s,
         });
         pooled.extend(eps);
     }
-    let pooled = Row::of("pooled", &Summary::of(a.method.name(), &exp.sim.name, &pooled));
+    let pooled = Summary::of(a.method.name(), &exp.sim.name, &pooled);
     let mut baselines = Vec::new();
     for m in &a.baselines {
         let eps = hsam_eval::evaluate(&exp.sim, || m.build(&exp.baselines), &seeds, &|| {})?;
-        baselines.push(Row::of(m.label(), &Summary::of(m.name(), &exp.sim.name, &eps)));
+        baselines.push(Summary::of(m.name(), &exp.sim.name, &eps));
     }
     let report = LearnReport {
         config: exp.sim.name.clone(),

@@ -240,14 +240,15 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 }
                 let demos = hsam_train::imitate::collect(&t.sim, &baselines, demonstrator, a.seed, cfg.episodes, t.train.gamma)?;
                 let report = t.imitate(&demos, &cfg)?;
+                let show = |x: Option<f64>| x.map_or_else(|| "n/a".to_string(), |v| format!("{v:.3}"));
                 eprintln!(
-                    "imitation of {}: {} robot-steps, {} epochs, held-out macro agreement {:.3}, velocity error {:.3} m/s, critic EV {:.3} ({:.0} s)",
+                    "imitation of {}: {} robot-steps, {} epochs, held-out macro agreement {}, velocity error {} m/s, critic EV {} ({:.0} s)",
                     report.demonstrator,
                     report.robot_steps,
                     report.epochs,
-                    report.macro_agreement,
-                    report.local_velocity_error,
-                    report.local_explained_variance,
+                    show(report.macro_agreement),
+                    show(report.local_velocity_error),
+                    show(report.local_explained_variance),
                     report.seconds
                 );
                 t.imitation = Some(report);
@@ -378,7 +379,10 @@ pub fn plot(a: PlotArgs) -> Result<()> {
             bail!("{}: no training log rows", dir.join("train_log.csv").display());
         }
         let label = match read_checkpoint_meta(dir) {
-            Ok(meta) => format!("{} on {}", meta.state.method.label(), meta.sim.name),
+            Ok(meta) => {
+                let init = meta.state.imitation.as_ref().map_or(String::new(), |r| format!(", warm start: {}", r.demonstrator));
+                format!("{} on {}{init}", meta.state.method.label(), meta.sim.name)
+            }
             Err(_) => dir.display().to_string(),
         };
         let run: Vec<(f64, f64)> = rows.iter().filter_map(|r| a.metric.pick(r).map(|v| (r.env_steps as f64, v))).collect();

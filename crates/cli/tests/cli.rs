@@ -205,3 +205,84 @@ fn smoke_train_resume_eval_render_plot() {
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("slots") && !err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn smoke_imitation_ablation_validation_and_learning_benchmark() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("tiny-train.toml");
+    std::fs::write(&cfg, format!("{GOOD}{SMALL_TRAIN}\n[train.imitation]\nepochs = 2\n")).unwrap();
+    let run = dir.path().join("bc");
+    let (c, r) = (cfg.to_str().unwrap(), run.to_str().unwrap());
+    let o = hsam(&[
+        "train",
+        "--quiet",
+        "--config",
+        c,
+        "--method",
+        "hyper-samarl",
+        "--init",
+        "imitate:greedy-orca",
+        "--demos",
+        "4",
+        "--steps",
+        "32",
+        "--out",
+        r,
+    ]);
+    let err = text(&o).1;
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("imitation of greedy-orca") && err.contains("macro agreement"), "{err}");
+    let meta = std::fs::read_to_string(run.join("checkpoint.json")).unwrap();
+    assert!(meta.contains("\"demonstrator\": \"greedy-orca\""), "the warm start is recorded in the checkpoint");
+
+    let o = hsam(&["eval", "--quiet", "--checkpoint", r, "--ablate", "hypergraph", "--split", "validation", "--episodes", "2"]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        stdout.contains("| Hyper-SAMARL without G* |") && stdout.contains("Ablation on tiny") && stdout.contains("validation split"),
+        "{stdout}"
+    );
+
+    for (args, needle) in [
+        (vec!["--init", "imitate:nope"], "unknown method `nope`"),
+        (vec!["--init", "warm"], "expected `scratch` or `imitate:METHOD`"),
+        (vec!["--init", "imitate:greedy-orca", "--demos", "0"], "--demos"),
+    ] {
+        let mut a = vec!["train", "--quiet", "--config", c, "--method", "mlp-samarl", "--steps", "8", "--out", r];
+        a.extend(args);
+        let o = hsam(&a);
+        let err = text(&o).1;
+        assert!(!o.status.success() && err.contains(needle) && !err.contains("panicked"), "{err}");
+    }
+
+    let out = dir.path().join("learn");
+    let args = [
+        "bench",
+        "learn",
+        "--config",
+        c,
+        "--method",
+        "mlp-samarl",
+        "--steps",
+        "32",
+        "--seeds",
+        "2",
+        "--episodes",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let o = hsam(&args);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(stdout.contains("| seed 1 |") && stdout.contains("| **pooled** |") && stdout.contains("| Greedy-ORCA |"), "{stdout}");
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("learn.json")).unwrap()).unwrap();
+    assert_eq!(json["runs"].as_array().unwrap().len(), 2);
+    assert_eq!(json["pooled"]["episodes"], 4);
+    // A second call keeps the finished runs and evaluates them again, identically.
+    let o = hsam(&args);
+    let err = text(&o).1;
+    assert!(o.status.success() && err.contains("already trained"), "{err}");
+    let again: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("learn.json")).unwrap()).unwrap();
+    assert_eq!(again["pooled"], json["pooled"]);
+}

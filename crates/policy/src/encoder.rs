@@ -45,19 +45,25 @@ impl MultiHead {
         }
     }
 
+    /// Per-head queries `[B, h, Lq, dh]`, keys and values `[B, h, Lk, dh]`,
+    /// and the additive key mask `[B, 1, 1, Lk]`.
+    fn project(&self, query: &Tensor, context: &Tensor, key_valid: &Tensor) -> (Tensor, Tensor, Tensor, Tensor) {
+        let (b, lq, d) = query.size3().unwrap_or((0, 0, 0));
+        let lk = context.size()[1];
+        let dh = d / self.heads;
+        let split = |x: Tensor, l: i64| x.view([b, l, self.heads, dh]).transpose(1, 2);
+        let bias = key_valid.logical_not().to_kind(Kind::Float).multiply_scalar(MASKED).view([b, 1, 1, lk]);
+        (split(self.q.forward(query), lq), split(self.k.forward(context), lk), split(self.v.forward(context), lk), bias)
+    }
+
     /// The attention weights that [`MultiHead::forward`] applies, written
     /// out (diagnostics and tests; the forward uses the fused kernel).
     ///
     /// # Shapes
     /// as `forward` → `[B, heads, Lq, Lk]`.
     pub fn weights(&self, query: &Tensor, context: &Tensor, key_valid: &Tensor) -> Tensor {
-        let (b, lq, d) = query.size3().unwrap_or((0, 0, 0));
-        let lk = context.size()[1];
-        let dh = d / self.heads;
-        let split = |x: Tensor, l: i64| x.view([b, l, self.heads, dh]).transpose(1, 2);
-        let q = split(self.q.forward(query), lq);
-        let k = split(self.k.forward(context), lk);
-        let bias = key_valid.logical_not().to_kind(Kind::Float).multiply_scalar(MASKED).view([b, 1, 1, lk]);
+        let (q, k, _, bias) = self.project(query, context, key_valid);
+        let dh = q.size()[3];
         (q.matmul(&k.transpose(-2, -1)) / (dh as f64).sqrt() + bias).softmax(-1, Kind::Float)
     }
 
@@ -66,13 +72,7 @@ impl MultiHead {
     /// (bool) → `[B, Lq, d]`.
     pub fn forward(&self, query: &Tensor, context: &Tensor, key_valid: &Tensor) -> Tensor {
         let (b, lq, d) = query.size3().unwrap_or((0, 0, 0));
-        let lk = context.size()[1];
-        let dh = d / self.heads;
-        let split = |x: Tensor, l: i64| x.view([b, l, self.heads, dh]).transpose(1, 2);
-        let q = split(self.q.forward(query), lq);
-        let k = split(self.k.forward(context), lk);
-        let v = split(self.v.forward(context), lk);
-        let bias = key_valid.logical_not().to_kind(Kind::Float).multiply_scalar(MASKED).view([b, 1, 1, lk]);
+        let (q, k, v, bias) = self.project(query, context, key_valid);
         let a = Tensor::scaled_dot_product_attention(&q, &k, &v, Some(bias), 0.0, false, None, false);
         self.o.forward(&a.transpose(1, 2).reshape([b, lq, d]))
     }

@@ -98,6 +98,23 @@ enum Encoder {
     Mlp { mlp: Mlp, poi_proj: nn::Linear },
 }
 
+/// MLP-SAMARL's encoder input: the current frame's scaled robot,
+/// pedestrian and POI rows, each with its mask bit, flattened: `[B, flat]`.
+fn mlp_input(batch: &ObsBatch, x: &features::Scaled) -> Tensor {
+    let b = batch.len();
+    let h = batch.robots.size()[1];
+    let now = |t: &Tensor| t.select(1, h - 1);
+    let with_mask = |t: Tensor, m: Tensor| Tensor::cat(&[t, m.to_kind(Kind::Float).unsqueeze(-1)], -1).view([b, -1]);
+    Tensor::cat(
+        &[
+            with_mask(now(&x.robots), now(&batch.robot_mask)),
+            with_mask(now(&x.humans), now(&batch.human_mask)),
+            with_mask(x.pois.shallow_clone(), batch.poi_mask.shallow_clone()),
+        ],
+        1,
+    )
+}
+
 /// Output of the actor for a batch of robot observations.
 ///
 /// # Shapes
@@ -202,19 +219,7 @@ impl ActorCritic {
                 Features { ego: both.select(1, 0), pois: both.narrow(1, r + m, p), iterations: out.iterations }
             }
             Encoder::Mlp { mlp, poi_proj } => {
-                let b = batch.len();
-                let h = batch.robots.size()[1];
-                let now = |x: &Tensor| x.select(1, h - 1);
-                let with_mask = |x: Tensor, mask: Tensor| Tensor::cat(&[x, mask.to_kind(Kind::Float).unsqueeze(-1)], -1).view([b, -1]);
-                let flat = Tensor::cat(
-                    &[
-                        with_mask(now(&x.robots), now(&batch.robot_mask)),
-                        with_mask(now(&x.humans), now(&batch.human_mask)),
-                        with_mask(x.pois.shallow_clone(), batch.poi_mask.shallow_clone()),
-                    ],
-                    1,
-                );
-                Features { ego: mlp.forward(&flat).tanh(), pois: poi_proj.forward(&x.pois), iterations: 0 }
+                Features { ego: mlp.forward(&mlp_input(batch, x)).tanh(), pois: poi_proj.forward(&x.pois), iterations: 0 }
             }
         }
     }
@@ -243,21 +248,7 @@ impl ActorCritic {
             let local_in = Tensor::cat(&[f.ego, x.local.shallow_clone()], -1);
             let critic_in = self.critic_norm.forward(&(state * &self.critic_scale));
             let (encoder_saturation, ego_attention_entropy) = match &self.encoder {
-                Encoder::Mlp { mlp, .. } => {
-                    let b = batch.len();
-                    let h = batch.robots.size()[1];
-                    let now = |t: &Tensor| t.select(1, h - 1);
-                    let with_mask = |t: Tensor, m: Tensor| Tensor::cat(&[t, m.to_kind(Kind::Float).unsqueeze(-1)], -1).view([b, -1]);
-                    let flat = Tensor::cat(
-                        &[
-                            with_mask(now(&x.robots), now(&batch.robot_mask)),
-                            with_mask(now(&x.humans), now(&batch.human_mask)),
-                            with_mask(x.pois.shallow_clone(), batch.poi_mask.shallow_clone()),
-                        ],
-                        1,
-                    );
-                    (mlp.saturation(&flat), f64::NAN)
-                }
+                Encoder::Mlp { mlp, .. } => (mlp.saturation(&mlp_input(batch, &x)), f64::NAN),
                 Encoder::Hyper { st, .. } => {
                     let entropy = st.first_spatial_attention(batch, &x).map_or(f64::NAN, |(w, valid)| {
                         // Ego query (vertex 0), every head: −Σ w ln w over valid keys / ln(valid count).

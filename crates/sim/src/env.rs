@@ -46,6 +46,13 @@ pub struct Robot {
     pub pedestrian_near_target: bool,
 }
 
+impl Robot {
+    /// A robot at rest at `p`, without a target, waiting for its first decision.
+    pub fn at(p: DVec2) -> Self {
+        Self { position: p, velocity: DVec2::ZERO, target: None, needs_decision: true, path_length: 0.0, pedestrian_near_target: false }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct Human {
     pub position: DVec2,

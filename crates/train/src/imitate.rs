@@ -161,12 +161,13 @@ pub struct ImitationReport {
     pub episodes: usize,
     pub robot_steps: usize,
     pub epochs: usize,
-    /// Share of held-out decisions where the greedy macro choice equals the demonstrator's (NaN without decisions).
-    pub macro_agreement: f64,
-    /// Mean |v_policy − v_demo| (m/s) on held-out robot-steps.
-    pub local_velocity_error: f64,
-    /// Explained variance of the local critic on held-out returns.
-    pub local_explained_variance: f64,
+    /// Share of held-out decisions where the greedy macro choice equals the
+    /// demonstrator's (`None` without held-out decisions).
+    pub macro_agreement: Option<f64>,
+    /// Mean |v_policy − v_demo| (m/s) on held-out robot-steps (`None` without any).
+    pub local_velocity_error: Option<f64>,
+    /// Explained variance of the local critic on held-out returns (`None` when undefined).
+    pub local_explained_variance: Option<f64>,
     /// Wall-clock seconds of collection and cloning.
     pub seconds: f64,
 }
@@ -176,7 +177,9 @@ impl Trainer {
     /// doc); the trainer's own Adam state is left untouched (BC has its own).
     pub fn imitate(&mut self, demos: &Demos, cfg: &ImitationConfig) -> Result<ImitationReport, TrainError> {
         let start = std::time::Instant::now();
-        let held = ((demos.episodes.len() as f64 * cfg.held_out).round() as usize).min(demos.episodes.len().saturating_sub(1));
+        // At least one held-out episode when there are two or more (and some held-out share).
+        let share = (demos.episodes.len() as f64 * cfg.held_out).round() as usize;
+        let held = if cfg.held_out > 0.0 { share.max(1) } else { 0 }.min(demos.episodes.len().saturating_sub(1));
         let (test_eps, train_eps) = demos.episodes.split_at(held);
         let train: Vec<&DemoStep> = train_eps.iter().flatten().collect();
         let test: Vec<&DemoStep> = test_eps.iter().flatten().collect();
@@ -255,7 +258,7 @@ impl Trainer {
     }
 
     /// (macro agreement, mean velocity error, local critic explained variance) on `steps`.
-    fn imitation_agreement(&self, steps: &[&DemoStep]) -> Result<(f64, f64, f64), TrainError> {
+    fn imitation_agreement(&self, steps: &[&DemoStep]) -> Result<(Option<f64>, Option<f64>, Option<f64>), TrainError> {
         let (mut agree, mut decisions, mut err) = (0usize, 0usize, 0.0f64);
         let (mut values, mut rets) = (Vec::new(), Vec::new());
         for chunk in (0..steps.len()).collect::<Vec<_>>().chunks(1024) {
@@ -275,8 +278,9 @@ impl Trainer {
                 rets.push(s.ret);
             }
         }
-        let n = steps.len().max(1) as f64;
-        let agreement = if decisions == 0 { f64::NAN } else { agree as f64 / decisions as f64 };
-        Ok((agreement, err / n, crate::ppo::explained_variance(&values, &rets)))
+        let agreement = (decisions > 0).then(|| agree as f64 / decisions as f64);
+        let error = (!steps.is_empty()).then(|| err / steps.len() as f64);
+        let ev = Some(crate::ppo::explained_variance(&values, &rets)).filter(|x| x.is_finite());
+        Ok((agreement, error, ev))
     }
 }

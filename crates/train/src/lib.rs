@@ -9,7 +9,9 @@ pub mod controller;
 pub mod gae;
 pub mod imitate;
 pub mod ppo;
+mod rollout;
 pub mod trainer;
+mod update;
 pub mod value_norm;
 pub mod workload;
 

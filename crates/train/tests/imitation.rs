@@ -34,8 +34,10 @@ fn behaviour_cloning_agrees_with_greedy_on_held_out_decisions() {
     let cfg = ImitationConfig { epochs: 5, ..ImitationConfig::default() };
     let report = t.imitate(&demos, &cfg).unwrap();
     eprintln!("{report:?}");
-    assert!(report.macro_agreement >= 0.9, "held-out macro agreement {}", report.macro_agreement);
-    assert!(report.local_velocity_error < 0.3, "held-out velocity error {} m/s", report.local_velocity_error);
+    let agreement = report.macro_agreement.unwrap();
+    assert!(agreement >= 0.9, "held-out macro agreement {agreement}");
+    let error = report.local_velocity_error.unwrap();
+    assert!(error < 0.3, "held-out velocity error {error} m/s");
     let after = t.net.actor(&hsam_policy::ObsBatch::new(&[&steps[0].obs], t.layout(), Device::Cpu)).local_mean;
     assert!((before - after).abs().max().double_value(&[]) > 1e-3, "cloning changed the policy");
 }

@@ -1,0 +1,243 @@
+//! Stage 1 of Algorithm 1, the rollout: `num_envs` envs × `num_steps`
+//! steps; every robot samples a local action each step and, at its decision
+//! steps, a macro-action. Local transitions are per step; a macro
+//! transition spans a robot's decision to its next one (reward Σ γ^k r,
+//! discount γ^τ) and is stored when it completes; one still open at the end
+//! of a rollout completes in a later one.
+
+use hsam_baselines::Allocator;
+use hsam_policy::{ObsBatch, critic_input_into, critic_input_len};
+use hsam_sim::obs::{self, Observation};
+use hsam_sim::{Action, DVec2, Env, StepOutcome};
+use tch::{Device, Kind, Tensor};
+
+use crate::controller::{normal, sample_categorical};
+use crate::gae::End;
+use crate::trainer::{TrainError, Trainer, episode_end};
+
+/// One robot-step.
+pub(crate) struct LocalSample {
+    pub(crate) obs: Observation,
+    pub(crate) critic: Vec<f32>,
+    pub(crate) action: [f32; 2],
+    pub(crate) logprob: f32,
+    pub(crate) value: f32,
+    pub(crate) reward: f32,
+    pub(crate) end: End,
+}
+
+/// One macro-action, from decision to the next decision (or episode end).
+pub(crate) struct MacroSample {
+    pub(crate) obs: Observation,
+    pub(crate) critic: Vec<f32>,
+    pub(crate) action: i64,
+    pub(crate) logprob: f32,
+    pub(crate) value: f32,
+    pub(crate) reward: f32,
+    pub(crate) discount: f32,
+    pub(crate) end: End,
+}
+
+/// A robot's macro-action in progress.
+pub(crate) struct Open {
+    pub(crate) sample: MacroSample,
+}
+
+pub(crate) struct Slot {
+    pub(crate) env: Env,
+    pub(crate) rta: Option<Allocator>,
+    pub(crate) open: Vec<Option<Open>>,
+    pub(crate) local: Vec<Vec<LocalSample>>,
+    pub(crate) macros: Vec<Vec<MacroSample>>,
+    pub(crate) episode_return: f64,
+}
+
+impl Trainer {
+    pub(crate) fn new_slot(&mut self) -> Result<Slot, TrainError> {
+        let seed = self.next_seed();
+        let env = Env::new(self.sim.clone(), seed)?;
+        let n = env.robots().len();
+        let mut rta = (!self.method.learns_allocation()).then(Allocator::rta);
+        if let Some(a) = &mut rta {
+            a.reset(&env, seed);
+        }
+        Ok(Slot {
+            env,
+            rta,
+            open: (0..n).map(|_| None).collect(),
+            local: (0..n).map(|_| Vec::new()).collect(),
+            macros: (0..n).map(|_| Vec::new()).collect(),
+            episode_return: 0.0,
+        })
+    }
+
+    pub(crate) fn to_vec(t: &Tensor) -> Result<Vec<f32>, TrainError> {
+        Ok(t.to_device(Device::Cpu).to_kind(Kind::Float).view([-1]).try_into()?)
+    }
+
+    /// Critic values (normalised) of critic inputs, no gradient.
+    pub(crate) fn critic_values(&self, inputs: &[Vec<f32>]) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
+        if inputs.is_empty() {
+            return Ok((Vec::new(), Vec::new()));
+        }
+        let flat: Vec<f32> = inputs.iter().flatten().copied().collect();
+        let x = Tensor::from_slice(&flat).view([inputs.len() as i64, -1]).to_device(self.device);
+        let (m, l) = tch::no_grad(|| self.net.values(&x));
+        Ok((Self::to_vec(&m)?, Self::to_vec(&l)?))
+    }
+
+    /// Critic inputs of every robot of `env`.
+    pub(crate) fn critic_inputs(&self, env: &Env) -> Vec<Vec<f32>> {
+        let mut state = Vec::new();
+        obs::global_state_into(env, &self.layout, &mut state);
+        (0..env.robots().len())
+            .map(|i| {
+                let mut c = Vec::with_capacity(critic_input_len(&self.layout));
+                critic_input_into(&state, i, &self.layout, &mut c);
+                c
+            })
+            .collect()
+    }
+
+    /// Critic inputs of every robot of every env, in (env, robot) order.
+    pub(crate) fn all_critic_inputs(&self) -> Vec<Vec<f32>> {
+        self.slots.iter().flat_map(|slot| self.critic_inputs(&slot.env)).collect()
+    }
+
+    /// Observations and critic inputs of every robot of every env, in (env, robot) order.
+    pub(crate) fn observe_all(&self) -> (Vec<Observation>, Vec<Vec<f32>>) {
+        let mut observations = Vec::new();
+        for slot in &self.slots {
+            for i in 0..slot.env.robots().len() {
+                let mut o = Observation::new(&self.layout);
+                obs::observe_into(&slot.env, &self.layout, i, &mut o);
+                observations.push(o);
+            }
+        }
+        (observations, self.all_critic_inputs())
+    }
+
+    /// Steps every env `num_steps` times with the current policy, storing
+    /// transitions in the slots; returns how many episodes ended.
+    pub(crate) fn rollout(&mut self) -> Result<u64, TrainError> {
+        let gamma = self.train.gamma as f32;
+        let n = self.sim.robots.count;
+        let p = self.layout.poi_capacity;
+        let mut episodes_done = 0;
+        for _step in 0..self.train.num_steps {
+            let (observations, critics) = self.observe_all();
+            let batch = ObsBatch::new(&observations.iter().collect::<Vec<_>>(), &self.layout, self.device);
+            let out = tch::no_grad(|| self.net.actor(&batch));
+            let logits = Self::to_vec(&out.macro_logits)?;
+            let mean = Self::to_vec(&out.local_mean)?;
+            let log_std = Self::to_vec(&out.local_log_std)?;
+            let (v_macro, v_local) = self.critic_values(&critics)?;
+            if mean.iter().chain(&log_std).chain(&v_local).any(|x| !x.is_finite()) || logits.iter().any(|x| x.is_nan()) {
+                return Err(TrainError::NonFinite {
+                    iteration: self.iteration,
+                    what: "policy or value output during the rollout".to_string(),
+                });
+            }
+            let std = [log_std[0].exp(), log_std[1].exp()];
+
+            let mut observations = observations.into_iter();
+            let mut critics = critics.into_iter();
+            let mut outcomes: Vec<StepOutcome> = Vec::with_capacity(self.slots.len());
+            for (e, slot) in self.slots.iter_mut().enumerate() {
+                let mut action = Action::zeros(n);
+                if let Some(a) = &mut slot.rta {
+                    a.assign(&slot.env, &mut action.targets);
+                }
+                let mut step_obs = Vec::with_capacity(n);
+                for i in 0..n {
+                    let k = e * n + i;
+                    let (o, c) = (observations.next().unwrap_or_default(), critics.next().unwrap_or_default());
+                    // Macro-action at a decision step.
+                    if slot.rta.is_none() && slot.env.robots()[i].needs_decision {
+                        let row = &logits[k * p..(k + 1) * p];
+                        let a = sample_categorical(row, &mut self.rng);
+                        let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                        let lse = max + row.iter().map(|&l| (l - max).exp()).sum::<f32>().ln();
+                        action.targets[i] = Some(a);
+                        let sample = MacroSample {
+                            obs: o.clone(),
+                            critic: c.clone(),
+                            action: a as i64,
+                            logprob: row[a] - lse,
+                            value: v_macro[k],
+                            reward: 0.0,
+                            discount: 1.0,
+                            end: End::Continue,
+                        };
+                        if let Some(prev) = slot.open[i].replace(Open { sample }) {
+                            slot.macros[i].push(prev.sample);
+                        }
+                    }
+                    // Local action: Gaussian around the mean.
+                    let eps = [normal(&mut self.rng), normal(&mut self.rng)];
+                    let a = [mean[2 * k] + std[0] * eps[0], mean[2 * k + 1] + std[1] * eps[1]];
+                    let logprob = -0.5 * (eps[0] * eps[0] + eps[1] * eps[1]) - log_std[0] - log_std[1] - (2.0 * std::f32::consts::PI).ln();
+                    action.velocities[i] = DVec2::new(f64::from(a[0]), f64::from(a[1]));
+                    step_obs.push(LocalSample {
+                        obs: o,
+                        critic: c,
+                        action: a,
+                        logprob,
+                        value: v_local[k],
+                        reward: 0.0,
+                        end: End::Continue,
+                    });
+                }
+                let outcome = slot.env.step(&action)?;
+                for (i, mut s) in step_obs.into_iter().enumerate() {
+                    s.reward = outcome.rewards[i] as f32;
+                    slot.local[i].push(s);
+                    if let Some(open) = &mut slot.open[i] {
+                        open.sample.reward += open.sample.discount * outcome.rewards[i] as f32;
+                        open.sample.discount *= gamma;
+                    }
+                }
+                slot.episode_return += outcome.rewards.iter().sum::<f64>() / n as f64;
+                outcomes.push(outcome);
+            }
+            self.env_steps += self.slots.len() as u64;
+
+            // Episode ends: the time limit is a reward case (−100), so it ends
+            // the return like a termination unless `bootstrap_time_limit`;
+            // bootstrap truncations from the final state only then. Reset.
+            for (e, outcome) in outcomes.iter().enumerate() {
+                if !(outcome.terminated || outcome.truncated) {
+                    continue;
+                }
+                episodes_done += 1;
+                let bootstrap = outcome.truncated && self.train.bootstrap_time_limit;
+                let finals = if bootstrap { Some(self.critic_values(&self.critic_inputs(&self.slots[e].env))?) } else { None };
+                let (ln, mn) = (self.local_norm.clone(), self.macro_norm.clone());
+                let slot = &mut self.slots[e];
+                for i in 0..n {
+                    let end_local = episode_end(outcome, &self.train, || finals.as_ref().map_or(0.0, |(_, vl)| ln.denormalize(vl[i])));
+                    let end_macro = episode_end(outcome, &self.train, || finals.as_ref().map_or(0.0, |(vm, _)| mn.denormalize(vm[i])));
+                    if let Some(last) = slot.local[i].last_mut() {
+                        last.end = end_local;
+                    }
+                    if let Some(open) = slot.open[i].take() {
+                        let mut s = open.sample;
+                        s.end = end_macro;
+                        slot.macros[i].push(s);
+                    }
+                }
+                self.recent_returns.push_back(slot.episode_return);
+                if self.recent_returns.len() > 100 {
+                    self.recent_returns.pop_front();
+                }
+                let fresh = self.new_slot()?;
+                let slot = &mut self.slots[e];
+                slot.env = fresh.env;
+                slot.rta = fresh.rta;
+                slot.episode_return = 0.0;
+            }
+        }
+        self.episodes += episodes_done;
+        Ok(episodes_done)
+    }
+}
