@@ -10,7 +10,7 @@ pub const STREAM_CONTROLLER: u64 = 1;
 
 /// An allocation rule; each robot needing a decision gets `Some(poi)` or
 /// `None` (nothing left for it).
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Allocator {
     /// Random balanced allocation (the paper's RTA): POIs shuffled with the
     /// controller seed and dealt round-robin, robot i visits its share in the

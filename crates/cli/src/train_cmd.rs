@@ -306,9 +306,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
         rows.push(row);
         write_atomic(&log_path, csv_of(&rows)?.as_bytes())?;
         if s.iteration.is_multiple_of(t.train.checkpoint_every) || last {
+            // The episodes in progress are saved too: they go on, here and after --resume.
             write_checkpoint(&out, &t.checkpoint_meta(), &t.tensors())?;
-            // Fresh episodes after every checkpoint: a resumed run continues identically.
-            t.restart_episodes()?;
         }
     }
     bar.finish_and_clear();

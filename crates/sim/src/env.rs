@@ -16,6 +16,7 @@ use std::collections::VecDeque;
 use glam::DVec2;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 use crate::config::{CollisionRule, CollisionSharing, SimConfig};
 use crate::controller::Action;
@@ -31,7 +32,7 @@ pub const STREAM_ENV: u64 = 0;
 /// Maximum rejection-sampling attempts per entity before giving up.
 const MAX_TRIES: usize = 10_000;
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Robot {
     pub position: DVec2,
     pub velocity: DVec2,
@@ -53,7 +54,7 @@ impl Robot {
     }
 }
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Human {
     pub position: DVec2,
     pub velocity: DVec2,
@@ -62,7 +63,7 @@ pub struct Human {
     pub v_pref: f64,
 }
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Poi {
     pub position: DVec2,
     /// The robot that visited it, once visited.
@@ -70,7 +71,7 @@ pub struct Poi {
 }
 
 /// Positions and velocities of all moving entities at one step.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Frame {
     pub robot_pos: Vec<DVec2>,
     pub robot_vel: Vec<DVec2>,
@@ -115,6 +116,29 @@ pub enum SimError {
     InvalidAction { robot: usize, reason: String },
     #[error("the episode is over; call reset")]
     Done,
+    #[error("saved episode state does not fit the config: {0}")]
+    InvalidState(String),
+}
+
+/// The plain state of an episode in progress: everything of an [`Env`]
+/// but its config and the scratch buffers it rebuilds (rapier's split), so
+/// that an episode can be saved (e.g. in a training checkpoint) and
+/// continued bit for bit by [`Env::from_state`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnvState {
+    pub seed: u64,
+    /// The ChaCha8 stream position: seed words, stream, word position.
+    pub rng_seed: [u8; 32],
+    pub rng_stream: u64,
+    pub rng_word_pos: u128,
+    pub robots: Vec<Robot>,
+    pub humans: Vec<Human>,
+    pub pois: Vec<Poi>,
+    pub robot_starts: Vec<DVec2>,
+    pub step: u32,
+    pub done: bool,
+    /// History frames, oldest first.
+    pub history: Vec<Frame>,
 }
 
 /// The environment. Deterministic in (config, seed): every random draw comes
@@ -229,6 +253,64 @@ impl Env {
         let frame = self.frame();
         self.history.push_back(frame);
         Ok(())
+    }
+
+    /// The episode's plain state (see [`EnvState`]).
+    pub fn state(&self) -> EnvState {
+        EnvState {
+            seed: self.seed,
+            rng_seed: self.rng.get_seed(),
+            rng_stream: self.rng.get_stream(),
+            rng_word_pos: self.rng.get_word_pos(),
+            robots: self.robots.clone(),
+            humans: self.humans.clone(),
+            pois: self.pois.clone(),
+            robot_starts: self.robot_starts.clone(),
+            step: self.step,
+            done: self.done,
+            history: self.history.iter().cloned().collect(),
+        }
+    }
+
+    /// An env of `cfg` that continues the episode saved as `state` exactly as
+    /// the env that saved it would. Counts that do not match `cfg` are refused.
+    pub fn from_state(cfg: SimConfig, state: &EnvState) -> Result<Self, SimError> {
+        let mut env = Self::new(cfg, state.seed)?;
+        let c = &env.cfg;
+        let (r, h, p) = (c.robots.count, c.humans.count, c.pois.count);
+        let frames_ok = state
+            .history
+            .iter()
+            .all(|f| f.robot_pos.len() == r && f.robot_vel.len() == r && f.human_pos.len() == h && f.human_vel.len() == h);
+        if state.robots.len() != r || state.robot_starts.len() != r || state.humans.len() != h || state.pois.len() != p || !frames_ok {
+            return Err(SimError::InvalidState(format!(
+                "{} robots, {} pedestrians, {} POIs saved; the config has {r}, {h}, {p}",
+                state.robots.len(),
+                state.humans.len(),
+                state.pois.len()
+            )));
+        }
+        if state.history.is_empty() || state.history.len() > c.observation.history {
+            return Err(SimError::InvalidState(format!(
+                "{} history frames saved; expected 1 to {}",
+                state.history.len(),
+                c.observation.history
+            )));
+        }
+        if let Some((i, t)) = state.robots.iter().enumerate().find_map(|(i, rb)| rb.target.filter(|&t| t >= p).map(|t| (i, t))) {
+            return Err(SimError::InvalidState(format!("robot {i} targets POI {t} of {p}")));
+        }
+        env.rng = ChaCha8Rng::from_seed(state.rng_seed);
+        env.rng.set_stream(state.rng_stream);
+        env.rng.set_word_pos(state.rng_word_pos);
+        env.robots.clone_from(&state.robots);
+        env.humans.clone_from(&state.humans);
+        env.pois.clone_from(&state.pois);
+        env.robot_starts.clone_from(&state.robot_starts);
+        env.step = state.step;
+        env.done = state.done;
+        env.history = state.history.iter().cloned().collect();
+        Ok(env)
     }
 
     fn clear_of_obstacles(&self, p: DVec2, clearance: f64) -> bool {

@@ -17,6 +17,6 @@ pub mod reward;
 
 pub use config::{CollisionRule, CollisionSharing, ConfigError, DecisionConfig, SimConfig};
 pub use controller::{Action, Controller, ControllerError};
-pub use env::{Env, Frame, Human, Poi, Robot, Scenario, SimError, StepOutcome};
+pub use env::{Env, EnvState, Frame, Human, Poi, Robot, Scenario, SimError, StepOutcome};
 pub use event::{Collider, Event};
 pub use glam::DVec2;

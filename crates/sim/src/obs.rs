@@ -56,7 +56,7 @@ impl ObsLayout {
 }
 
 /// One robot's observation.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Observation {
     /// `[history, robot_capacity, robot_features]`; slot 0 is the observing
     /// robot, then the others in index order.

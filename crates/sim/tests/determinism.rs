@@ -65,3 +65,38 @@ fn reset_reproduces_new_and_seeds_differ() {
     reused.reset(5).unwrap();
     assert_eq!(bits(&fresh), bits(&reused));
 }
+
+/// An episode saved mid-way (through JSON, as a training checkpoint stores
+/// it) and continued equals the uninterrupted episode, bit for bit, to its end.
+#[test]
+fn saved_state_continues_bit_for_bit() {
+    for cfg in common::shipped() {
+        let seed = 2024;
+        let mut a = Env::new(cfg.clone(), seed).unwrap();
+        let mut ca = common::RandomActions::new(seed);
+        let mut xa = Action::default();
+        for _ in 0..37 {
+            ca.act(&a, &mut xa);
+            a.step(&xa).unwrap();
+        }
+        let json = serde_json::to_string(&a.state()).unwrap();
+        let mut b = Env::from_state(cfg.clone(), &serde_json::from_str(&json).unwrap()).unwrap();
+        let mut cb = ca.clone();
+        assert_eq!(bits(&a), bits(&b));
+        assert_eq!(a.state(), b.state());
+        while !a.is_done() {
+            ca.act(&a, &mut xa);
+            let mut xb = Action::default();
+            cb.act(&b, &mut xb);
+            assert_eq!(xa, xb);
+            assert_eq!(outcome_bits(&a.step(&xa).unwrap()), outcome_bits(&b.step(&xb).unwrap()));
+            assert_eq!(bits(&a), bits(&b));
+        }
+        assert!(b.is_done());
+        // A state of another config shape is refused, naming what differs.
+        let mut other = cfg.clone();
+        other.pois.count += 1;
+        let e = Env::from_state(other, &a.state()).unwrap_err().to_string();
+        assert!(e.contains("POIs"), "{e}");
+    }
+}

@@ -13,7 +13,7 @@
 //! the end of a rollout, bootstrapped with `last_value`.
 
 /// How a transition's successor is valued.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum End {
     Continue,
     Terminated,

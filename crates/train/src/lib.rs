@@ -9,7 +9,7 @@ pub mod controller;
 pub mod gae;
 pub mod imitate;
 pub mod ppo;
-mod rollout;
+pub mod rollout;
 pub mod trainer;
 mod update;
 pub mod value_norm;

@@ -8,7 +8,8 @@
 use hsam_baselines::Allocator;
 use hsam_policy::{ObsBatch, critic_input_into, critic_input_len};
 use hsam_sim::obs::{self, Observation};
-use hsam_sim::{Action, DVec2, Env, StepOutcome};
+use hsam_sim::{Action, DVec2, Env, EnvState, StepOutcome};
+use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::controller::{normal, sample_categorical};
@@ -27,7 +28,8 @@ pub(crate) struct LocalSample {
 }
 
 /// One macro-action, from decision to the next decision (or episode end).
-pub(crate) struct MacroSample {
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MacroSample {
     pub(crate) obs: Observation,
     pub(crate) critic: Vec<f32>,
     pub(crate) action: i64,
@@ -43,6 +45,18 @@ pub(crate) struct Open {
     pub(crate) sample: MacroSample,
 }
 
+/// An env's episode in progress, as a checkpoint stores it: the env's
+/// plain state, the RTA allocator's queues, every robot's open macro-action
+/// and the return so far. (Local samples and completed macro-actions are
+/// always consumed by the update before a checkpoint.)
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SlotState {
+    pub env: EnvState,
+    pub rta: Option<Allocator>,
+    pub open: Vec<Option<MacroSample>>,
+    pub episode_return: f64,
+}
+
 pub(crate) struct Slot {
     pub(crate) env: Env,
     pub(crate) rta: Option<Allocator>,
@@ -50,6 +64,33 @@ pub(crate) struct Slot {
     pub(crate) local: Vec<Vec<LocalSample>>,
     pub(crate) macros: Vec<Vec<MacroSample>>,
     pub(crate) episode_return: f64,
+}
+
+impl Slot {
+    pub(crate) fn state(&self) -> SlotState {
+        SlotState {
+            env: self.env.state(),
+            rta: self.rta.clone(),
+            open: self.open.iter().map(|o| o.as_ref().map(|o| o.sample.clone())).collect(),
+            episode_return: self.episode_return,
+        }
+    }
+
+    pub(crate) fn from_state(sim: &hsam_sim::SimConfig, s: &SlotState) -> Result<Self, TrainError> {
+        let env = Env::from_state(sim.clone(), &s.env)?;
+        let n = env.robots().len();
+        if s.open.len() != n {
+            return Err(TrainError::Checkpoint(format!("a saved episode has {} open macro-actions for {n} robots", s.open.len())));
+        }
+        Ok(Self {
+            env,
+            rta: s.rta.clone(),
+            open: s.open.iter().map(|o| o.clone().map(|sample| Open { sample })).collect(),
+            local: (0..n).map(|_| Vec::new()).collect(),
+            macros: (0..n).map(|_| Vec::new()).collect(),
+            episode_return: s.episode_return,
+        })
+    }
 }
 
 impl Trainer {

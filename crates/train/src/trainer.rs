@@ -35,7 +35,7 @@ use crate::adam::Adam;
 use crate::config::TrainConfig;
 use crate::gae::End;
 use crate::imitate::ImitationReport;
-use crate::rollout::Slot;
+use crate::rollout::{Slot, SlotState};
 use crate::value_norm::ValueNorm;
 
 #[derive(Debug, thiserror::Error)]
@@ -120,6 +120,10 @@ pub struct TrainState {
     /// The imitation warm start the run began with (`hsam train --init imitate:M`).
     #[serde(default)]
     pub imitation: Option<ImitationReport>,
+    /// The episodes in progress, one per env, so that they continue across a
+    /// checkpoint; empty: a resumed run starts fresh episodes.
+    #[serde(default)]
+    pub open_episodes: Vec<SlotState>,
 }
 
 pub struct Trainer {
@@ -262,6 +266,7 @@ impl Trainer {
             macro_norm: self.macro_norm.clone(),
             recent_returns: self.recent_returns.iter().copied().collect(),
             imitation: self.imitation.clone(),
+            open_episodes: self.slots.iter().map(Slot::state).collect(),
         }
     }
 
@@ -273,10 +278,10 @@ impl Trainer {
         v
     }
 
-    /// Restores a run from [`Trainer::state`] and [`Trainer::tensors`]. The
-    /// environments restart from fresh scenarios at the saved scenario
-    /// counter, so a resumed run continues exactly as an uninterrupted run
-    /// that checkpointed at the same iteration would after its next reset.
+    /// Restores a run from [`Trainer::state`] and [`Trainer::tensors`],
+    /// including the episodes in progress, so a resumed run continues
+    /// exactly as the uninterrupted run does (a state without episodes, as
+    /// older checkpoints have, starts fresh ones at the saved scenario counter).
     pub fn restore(&mut self, state: &TrainState, tensors: &[(String, Tensor)]) -> Result<(), TrainError> {
         if state.method != self.method {
             return Err(TrainError::Checkpoint(format!("the checkpoint is of method {}, not {}", state.method.name(), self.method.name())));
@@ -294,13 +299,18 @@ impl Trainer {
         self.rng.set_stream(state.rng_stream);
         self.rng.set_word_pos(state.rng_word_pos);
         self.next_scenario = state.next_scenario;
+        if state.open_episodes.is_empty() {
+            self.reset_envs()?;
+        } else if state.open_episodes.len() != self.train.num_envs {
+            return Err(TrainError::Checkpoint(format!(
+                "{} saved episodes for num_envs = {}",
+                state.open_episodes.len(),
+                self.train.num_envs
+            )));
+        } else {
+            self.slots = state.open_episodes.iter().map(|e| Slot::from_state(&self.sim, e)).collect::<Result<_, _>>()?;
+        }
         Ok(())
-    }
-
-    /// Drops the current episodes and starts fresh ones (used at
-    /// checkpoints, so that a resumed run and an uninterrupted one agree).
-    pub fn restart_episodes(&mut self) -> Result<(), TrainError> {
-        self.reset_envs()
     }
 }
 
@@ -375,7 +385,6 @@ impl Trainer {
         }
         let mut t = Self::new(meta.sim.clone(), meta.policy.clone(), meta.train.clone(), meta.state.method, meta.state.seed, device)?;
         t.restore(&meta.state, tensors)?;
-        t.restart_episodes()?;
         Ok(t)
     }
 }

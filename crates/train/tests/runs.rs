@@ -63,7 +63,9 @@ fn resume_continues_exactly_like_an_uninterrupted_run() {
     a.iterate().unwrap();
     let meta = a.checkpoint_meta();
     let saved: Vec<(String, Tensor)> = a.tensors().into_iter().map(|(n, t)| (n, t.copy())).collect();
-    a.restart_episodes().unwrap();
+    // The episodes in progress are part of the checkpoint: nothing restarts.
+    assert_eq!(meta.state.open_episodes.len(), a.train.num_envs);
+    assert!(meta.state.open_episodes.iter().any(|e| e.env.step > 0 && e.open.iter().any(Option::is_some)));
     let next_a: Vec<String> = (0..2).map(|_| stats_without_timing(a.iterate().unwrap())).collect();
 
     // Through JSON, as the CLI stores it.

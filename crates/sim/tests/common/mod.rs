@@ -25,6 +25,7 @@ pub fn shipped() -> Vec<SimConfig> {
 
 /// Random actions: a random unvisited target for robots that need one, a
 /// random velocity up to 1.2 · v_pref (so clipping is exercised).
+#[derive(Clone)]
 pub struct RandomActions {
     pub rng: ChaCha8Rng,
 }
