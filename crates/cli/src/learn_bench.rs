@@ -89,11 +89,11 @@ fn init_name(i: Init) -> String {
 }
 
 fn train_run(a: &LearnBenchArgs, seed: u64, dir: &Path) -> Result<()> {
-    if let Ok(meta) = read_checkpoint_meta(dir) {
-        if meta.state.env_steps >= a.steps {
-            eprintln!("seed {seed}: {} already trained to {} env steps", dir.display(), meta.state.env_steps);
-            return Ok(());
-        }
+    if let Ok(meta) = read_checkpoint_meta(dir)
+        && meta.state.env_steps >= a.steps
+    {
+        eprintln!("seed {seed}: {} already trained to {} env steps", dir.display(), meta.state.env_steps);
+        return Ok(());
     }
     let exe = std::env::current_exe().context("cannot find the hsam executable")?;
     let mut cmd = Command::new(exe);

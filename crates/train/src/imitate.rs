@@ -172,6 +172,9 @@ pub struct ImitationReport {
     pub seconds: f64,
 }
 
+/// Held-out (macro agreement, mean velocity error, local critic explained variance).
+type Agreement = (Option<f64>, Option<f64>, Option<f64>);
+
 impl Trainer {
     /// Behaviour-clones the demonstrations into the networks (see the module
     /// doc); the trainer's own Adam state is left untouched (BC has its own).
@@ -258,7 +261,7 @@ impl Trainer {
     }
 
     /// (macro agreement, mean velocity error, local critic explained variance) on `steps`.
-    fn imitation_agreement(&self, steps: &[&DemoStep]) -> Result<(Option<f64>, Option<f64>, Option<f64>), TrainError> {
+    fn imitation_agreement(&self, steps: &[&DemoStep]) -> Result<Agreement, TrainError> {
         let (mut agree, mut decisions, mut err) = (0usize, 0usize, 0.0f64);
         let (mut values, mut rets) = (Vec::new(), Vec::new());
         for chunk in (0..steps.len()).collect::<Vec<_>>().chunks(1024) {

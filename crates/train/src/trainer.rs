@@ -1,14 +1,14 @@
 //! MAPPO for the Dec-POSMDP (paper §IV-C, Algorithm 1). [`Trainer::iterate`]
 //! sequences the stages in the order of the algorithm:
 //!
-//! 1. the rollout (`rollout.rs`): `num_envs` envs × `num_steps` steps, local
-//!    transitions per step, semi-MDP macro transitions per decision;
-//! 2.–3. advantages (`update.rs`): GAE on both levels (termination and the
-//!    time limit end a return, see [`episode_end`]), value normalisation,
-//!    advantage normalisation over active agents;
-//! 4. the PPO update (`update.rs`): `update_epochs` epochs over shuffled
-//!    minibatches, clipped surrogate + entropy bonus + clipped Huber value
-//!    loss, both levels, one Adam step per minibatch.
+//! - 1, the rollout (`rollout.rs`): `num_envs` envs × `num_steps` steps,
+//!   local transitions per step, semi-MDP macro transitions per decision;
+//! - 2–3, advantages (`update.rs`): GAE on both levels (termination and the
+//!   time limit end a return, see [`episode_end`]), value normalisation,
+//!   advantage normalisation over active agents;
+//! - 4, the PPO update (`update.rs`): `update_epochs` epochs over shuffled
+//!   minibatches, clipped surrogate + entropy bonus + clipped Huber value
+//!   loss, both levels, one Adam step per minibatch.
 //!
 //! A macro transition still open at the end of a rollout completes in a
 //! later one, so its log-probability may be one update old (PPO's ratio then

@@ -100,7 +100,7 @@ impl Trainer {
                 if li.is_empty() {
                     continue;
                 }
-                let (loss, ls, ms) = self.minibatch_loss(&local, li, &local_adv, &local_target, &macros, mi, &macro_adv, &macro_target)?;
+                let (loss, ls, ms) = self.minibatch_loss(local, li, local_adv, local_target, macros, mi, macro_adv, macro_target)?;
                 let value = loss.double_value(&[]);
                 if !value.is_finite() {
                     return Err(TrainError::NonFinite { iteration: self.iteration, what: format!("total loss {value}") });
