@@ -219,18 +219,7 @@ impl Env {
             });
         }
         env.robot_starts.clone_from(&scenario.robots);
-        env.robots = scenario
-            .robots
-            .iter()
-            .map(|&p| Robot {
-                position: p,
-                velocity: DVec2::ZERO,
-                target: None,
-                needs_decision: true,
-                path_length: 0.0,
-                pedestrian_near_target: false,
-            })
-            .collect();
+        env.robots = scenario.robots.iter().map(|&p| Robot::at(p)).collect();
         env.humans = scenario.humans.iter().map(|&(p, g, v)| Human { position: p, velocity: DVec2::ZERO, goal: g, v_pref: v }).collect();
         env.pois = scenario.pois.iter().map(|&p| Poi { position: p, visited_by: None }).collect();
         env.history.clear();
@@ -339,14 +328,7 @@ impl Env {
             }
             let p = placed.ok_or_else(|| self.placement_error(&format!("robot {i}")))?;
             self.robot_starts.push(p);
-            self.robots.push(Robot {
-                position: p,
-                velocity: DVec2::ZERO,
-                target: None,
-                needs_decision: true,
-                path_length: 0.0,
-                pedestrian_near_target: false,
-            });
+            self.robots.push(Robot::at(p));
         }
         Ok(())
     }
