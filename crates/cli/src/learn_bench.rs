@@ -81,13 +81,6 @@ pub struct LearnReport {
     pub baselines: Vec<Summary>,
 }
 
-fn init_name(i: Init) -> String {
-    match i {
-        Init::Scratch => "scratch".to_string(),
-        Init::Imitate(m) => format!("imitate:{}", m.name()),
-    }
-}
-
 fn train_run(a: &LearnBenchArgs, seed: u64, dir: &Path) -> Result<()> {
     if let Ok(meta) = read_checkpoint_meta(dir)
         && meta.state.env_steps >= a.steps
@@ -101,7 +94,7 @@ fn train_run(a: &LearnBenchArgs, seed: u64, dir: &Path) -> Result<()> {
     if dir.join("checkpoint.json").exists() {
         cmd.arg("--resume").arg(dir);
     } else {
-        cmd.arg("--config").arg(&a.config).args(["--method", a.method.name(), "--seed", &seed.to_string(), "--init", &init_name(a.init)]);
+        cmd.arg("--config").arg(&a.config).args(["--method", a.method.name(), "--seed", &seed.to_string(), "--init", &a.init.to_string()]);
         if let Some(n) = a.demos {
             cmd.args(["--demos", &n.to_string()]);
         }
@@ -217,7 +210,7 @@ pub fn learn(a: LearnBenchArgs) -> Result<()> {
     let report = LearnReport {
         config: exp.sim.name.clone(),
         method: a.method.name().to_string(),
-        init: init_name(a.init),
+        init: a.init.to_string(),
         steps: a.steps,
         test_episodes: a.episodes,
         eval_seed: a.eval_seed,

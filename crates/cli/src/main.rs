@@ -106,6 +106,9 @@ enum Ablation {
     Hypergraph,
 }
 
+/// Suffix of the row key of a checkpoint evaluated with `--ablate hypergraph`.
+const NO_HYPERGRAPH: &str = " (no G*)";
+
 #[derive(Args)]
 struct RenderArgs {
     /// Experiment file; default: the shipped 3r5h10p.
@@ -239,7 +242,7 @@ fn eval(a: EvalArgs) -> Result<()> {
         for (p, key) in policies.iter_mut().zip(&learned_keys) {
             for pass in 0..passes(p) {
                 p.net.ablate_hypergraph = pass == 1;
-                let key = if pass == 1 { format!("{key} (no G*)") } else { key.clone() };
+                let key = if pass == 1 { format!("{key}{NO_HYPERGRAPH}") } else { key.clone() };
                 bar.set_prefix(format!("{key} {}", exp.sim.name));
                 let net = &p.net;
                 let make = || hsam_train::LearnedController::new(net, hsam_train::ActionMode::Deterministic, tch::Device::Cpu);
@@ -253,7 +256,7 @@ fn eval(a: EvalArgs) -> Result<()> {
     let ablation_lines: Vec<String> = summaries
         .iter()
         .filter_map(|ab| {
-            let base = ab.method.strip_suffix(" (no G*)")?;
+            let base = ab.method.strip_suffix(NO_HYPERGRAPH)?;
             let full = summaries.iter().find(|s| s.method == base && s.config == ab.config)?;
             Some(format!(
                 "Ablation on {}: {base} without G* loses {:.1} AS ({:.1} → {:.1}) and {:.1} SS ({:.1} → {:.1}), same {} scenarios.",
@@ -269,17 +272,15 @@ fn eval(a: EvalArgs) -> Result<()> {
         })
         .collect();
     bar.finish_and_clear();
-    let label = |name: &str| {
+    let label = |key: &str| {
+        let (name, ablated) = key.strip_suffix(NO_HYPERGRAPH).map_or((key, false), |n| (n, true));
         let base = name.split('@').next().unwrap_or(name);
-        match (name.parse::<Method>(), base.parse::<hsam_policy::LearnedMethod>()) {
+        let label = match (name.parse::<Method>(), base.parse::<hsam_policy::LearnedMethod>()) {
             (Ok(m), _) => m.label().to_string(),
             (_, Ok(l)) => name.replacen(base, l.label(), 1),
-            _ if base.ends_with(" (no G*)") => match base.trim_end_matches(" (no G*)").parse::<hsam_policy::LearnedMethod>() {
-                Ok(l) => format!("{} without G*", l.label()),
-                Err(_) => name.to_string(),
-            },
             _ => name.to_string(),
-        }
+        };
+        if ablated { format!("{label} without G*") } else { label }
     };
     let mut md = report::markdown(&summaries, &label);
     if split == Split::Validation {

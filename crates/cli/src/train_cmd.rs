@@ -100,6 +100,16 @@ pub enum Init {
     Imitate(hsam_baselines::Method),
 }
 
+/// The spelling `parse_init` reads.
+impl std::fmt::Display for Init {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Init::Scratch => f.write_str("scratch"),
+            Init::Imitate(m) => write!(f, "imitate:{}", m.name()),
+        }
+    }
+}
+
 pub fn parse_init(s: &str) -> Result<Init, String> {
     match s.split_once(':') {
         None if s == "scratch" => Ok(Init::Scratch),

@@ -224,29 +224,39 @@ impl ActorCritic {
         }
     }
 
-    /// The actor for a batch of robot observations.
-    pub fn actor(&self, batch: &ObsBatch) -> ActorOutput {
+    /// The inputs of the two actor heads: `[B, P, 2d]` (ego ; POI, per POI
+    /// slot) and `[B, d + LOCAL_FEATURES]` (ego ; explicit local features),
+    /// the scaled batch they came from, and the diffusion iterations.
+    fn head_inputs(&self, batch: &ObsBatch) -> (Tensor, Tensor, features::Scaled, i64) {
         let x = features::scale(batch, &self.scales);
         let f = self.features(batch, &x);
         let p = self.layout.poi_capacity as i64;
         let ego_rep = f.ego.unsqueeze(1).expand([-1, p, -1], false);
-        let logits = self.macro_head.forward(&Tensor::cat(&[ego_rep, f.pois], -1)).squeeze_dim(-1);
+        let macro_in = Tensor::cat(&[ego_rep, f.pois], -1);
+        let local_in = Tensor::cat(&[&f.ego, &x.local], -1);
+        (macro_in, local_in, x, f.iterations)
+    }
+
+    /// The critics' shared input: the critic input scaled, then LayerNorm'd.
+    fn critic_features(&self, state: &Tensor) -> Tensor {
+        self.critic_norm.forward(&(state * &self.critic_scale))
+    }
+
+    /// The actor for a batch of robot observations.
+    pub fn actor(&self, batch: &ObsBatch) -> ActorOutput {
+        let (macro_in, local_in, _, iterations) = self.head_inputs(batch);
+        let logits = self.macro_head.forward(&macro_in).squeeze_dim(-1);
         let macro_logits = logits.masked_fill(&batch.action_mask.logical_not(), MASKED_LOGIT);
-        let local_mean = self.local_head.forward(&Tensor::cat(&[f.ego, x.local], -1)).tanh() * self.scales.speed;
-        ActorOutput { macro_logits, local_mean, local_log_std: self.actor_log_std(), diffusion_iterations: f.iterations }
+        let local_mean = self.local_head.forward(&local_in).tanh() * self.scales.speed;
+        ActorOutput { macro_logits, local_mean, local_log_std: self.actor_log_std(), diffusion_iterations: iterations }
     }
 
     /// Saturation and attention entropy on `batch` and its critic inputs
     /// `state` (`[B, S + R]`); no gradient.
     pub fn diagnostics(&self, batch: &ObsBatch, state: &Tensor) -> Diagnostics {
         tch::no_grad(|| {
-            let x = features::scale(batch, &self.scales);
-            let f = self.features(batch, &x);
-            let p = self.layout.poi_capacity as i64;
-            let ego_rep = f.ego.unsqueeze(1).expand([-1, p, -1], false);
-            let macro_in = Tensor::cat(&[ego_rep, f.pois], -1);
-            let local_in = Tensor::cat(&[f.ego, x.local.shallow_clone()], -1);
-            let critic_in = self.critic_norm.forward(&(state * &self.critic_scale));
+            let (macro_in, local_in, x, _) = self.head_inputs(batch);
+            let critic_in = self.critic_features(state);
             let (encoder_saturation, ego_attention_entropy) = match &self.encoder {
                 Encoder::Mlp { mlp, .. } => (mlp.saturation(&mlp_input(batch, &x)), f64::NAN),
                 Encoder::Hyper { st, .. } => {
@@ -280,7 +290,7 @@ impl ActorCritic {
     /// `[B, S + R]` (see [`critic_input_into`]), in metres and m/s: scaled
     /// and LayerNorm'd here.
     pub fn values(&self, state: &Tensor) -> (Tensor, Tensor) {
-        let x = self.critic_norm.forward(&(state * &self.critic_scale));
+        let x = self.critic_features(state);
         (self.macro_critic.forward(&x).squeeze_dim(-1), self.local_critic.forward(&x).squeeze_dim(-1))
     }
 }

@@ -497,7 +497,7 @@ impl Env {
 
         // 7. Episode end, decisions, history.
         let all_visited = out.events.iter().any(|e| matches!(e, Event::AllVisited));
-        out.terminated = all_visited || (collided && self.cfg.on_collision == CollisionRule::Terminate);
+        out.terminated = all_visited || ends_by_collision;
         out.truncated = !out.terminated && self.step >= self.cfg.max_steps();
         self.done = out.terminated || out.truncated;
         let any_left = self.pois.iter().any(|p| p.visited_by.is_none());
@@ -506,15 +506,14 @@ impl Env {
         for robot in &mut self.robots {
             let free = robot.target.is_none_or(|t| self.pois[t].visited_by.is_some());
             // Reallocation: a pedestrian newly near the current target, or the interval.
-            let mut replan = false;
             let near = match (robot.target, dc.pedestrian_near_target) {
                 (Some(t), Some(d)) if !free => self.humans.iter().any(|h| h.position.distance(self.pois[t].position) <= d),
                 _ => false,
             };
-            replan |= near && !robot.pedestrian_near_target;
+            let pedestrian_arrived = near && !robot.pedestrian_near_target;
             robot.pedestrian_near_target = near;
-            replan |= !free && every.is_some_and(|k| self.step.is_multiple_of(k));
-            robot.needs_decision = !self.done && any_left && (free || replan);
+            let interval_due = !free && every.is_some_and(|k| self.step.is_multiple_of(k));
+            robot.needs_decision = !self.done && any_left && (free || pedestrian_arrived || interval_due);
             if free && !any_left {
                 robot.target = None;
             }

@@ -19,9 +19,9 @@
 
 use hsam_baselines::{BaselineConfig, Method};
 use hsam_eval::{Split, scenario_seed};
+use hsam_policy::ObsBatch;
 use hsam_policy::model::categorical_log_prob_entropy;
-use hsam_policy::{ObsBatch, critic_input_into, critic_input_len};
-use hsam_sim::obs::{self, ObsLayout, Observation};
+use hsam_sim::obs::{ObsLayout, Observation};
 use hsam_sim::{Action, Controller, Env, SimConfig};
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
@@ -29,6 +29,7 @@ use tch::{Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::ppo::huber;
+use crate::rollout::{critic_inputs, observations};
 use crate::trainer::{TrainError, Trainer};
 
 /// Huber threshold of the critic regression (normalised units): the few
@@ -69,24 +70,20 @@ pub fn collect(
     let n = sim.robots.count;
     let v_max = sim.robots.v_pref;
     let mut out = Vec::with_capacity(episodes);
-    let mut state = Vec::new();
     for e in 0..episodes {
         let s = scenario_seed(Split::Train, seed, DEMO_SCENARIO_OFFSET + e as u64);
         let mut env = Env::new(sim.clone(), s)?;
         let mut ctrl = method.build(baselines);
         ctrl.reset(&env, s).map_err(|e| TrainError::Checkpoint(format!("demonstrator {}: {e}", method.name())))?;
         let mut steps: Vec<Vec<DemoStep>> = (0..n).map(|_| Vec::new()).collect();
+        // Step rewards, per robot; turned into discounted returns at the episode's end.
         let mut rewards: Vec<Vec<f64>> = (0..n).map(|_| Vec::new()).collect();
         let mut action = Action::zeros(n);
         while !env.is_done() {
             action.clear(n);
             ctrl.act(&env, &mut action).map_err(|e| TrainError::Checkpoint(format!("demonstrator {}: {e}", method.name())))?;
-            obs::global_state_into(&env, &layout, &mut state);
-            for (i, robot_steps) in steps.iter_mut().enumerate() {
-                let mut o = Observation::new(&layout);
-                obs::observe_into(&env, &layout, i, &mut o);
-                let mut c = Vec::with_capacity(critic_input_len(&layout));
-                critic_input_into(&state, i, &layout, &mut c);
+            let views = observations(&env, &layout).into_iter().zip(critic_inputs(&env, &layout));
+            for (i, (robot_steps, (o, c))) in steps.iter_mut().zip(views).enumerate() {
                 let v = action.velocities[i].clamp_length_max(v_max);
                 let target = if o.needs_decision { action.targets[i].map(|t| t as i64) } else { None };
                 robot_steps.push(DemoStep { obs: o, critic: c, velocity: [v.x as f32, v.y as f32], target, ret: 0.0 });
@@ -194,8 +191,7 @@ impl Trainer {
         let learn_macro = self.method.learns_allocation();
         let mut opt = Adam::new(&self.vs, cfg.learning_rate, self.train.adam_eps);
         let mut idx: Vec<usize> = (0..train.len()).collect();
-        let decisions: Vec<usize> = (0..train.len()).filter(|&i| train[i].target.is_some()).collect();
-        let mut didx = decisions.clone();
+        let mut didx: Vec<usize> = (0..train.len()).filter(|&i| train[i].target.is_some()).collect();
         let bs = cfg.batch_size.max(1);
         for _epoch in 0..cfg.epochs {
             idx.shuffle(&mut self.rng);
@@ -229,9 +225,7 @@ impl Trainer {
 
     fn demo_batch(&self, steps: &[&DemoStep], at: &[usize]) -> (ObsBatch, Tensor) {
         let batch = ObsBatch::new(&at.iter().map(|&i| &steps[i].obs).collect::<Vec<_>>(), self.layout(), self.device);
-        let w = critic_input_len(self.layout()) as i64;
-        let flat: Vec<f32> = at.iter().flat_map(|&i| steps[i].critic.iter().copied()).collect();
-        (batch, Tensor::from_slice(&flat).view([-1, w]).to_device(self.device))
+        (batch, self.critic_batch(at.iter().map(|&i| &steps[i].critic)))
     }
 
     fn imitation_loss(&self, steps: &[&DemoStep], li: &[usize], mi: &[usize], learn_macro: bool) -> Tensor {

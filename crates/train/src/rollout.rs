@@ -7,7 +7,7 @@
 
 use hsam_baselines::Allocator;
 use hsam_policy::{ObsBatch, critic_input_into, critic_input_len};
-use hsam_sim::obs::{self, Observation};
+use hsam_sim::obs::{self, ObsLayout, Observation};
 use hsam_sim::{Action, DVec2, Env, EnvState, StepOutcome};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
@@ -66,6 +66,30 @@ pub(crate) struct Slot {
     pub(crate) episode_return: f64,
 }
 
+/// Every robot's observation of `env`, in robot order.
+pub(crate) fn observations(env: &Env, layout: &ObsLayout) -> Vec<Observation> {
+    (0..env.robots().len())
+        .map(|i| {
+            let mut o = Observation::new(layout);
+            obs::observe_into(env, layout, i, &mut o);
+            o
+        })
+        .collect()
+}
+
+/// Every robot's critic input of `env`, in robot order.
+pub(crate) fn critic_inputs(env: &Env, layout: &ObsLayout) -> Vec<Vec<f32>> {
+    let mut state = Vec::new();
+    obs::global_state_into(env, layout, &mut state);
+    (0..env.robots().len())
+        .map(|i| {
+            let mut c = Vec::with_capacity(critic_input_len(layout));
+            critic_input_into(&state, i, layout, &mut c);
+            c
+        })
+        .collect()
+}
+
 impl Slot {
     pub(crate) fn state(&self) -> SlotState {
         SlotState {
@@ -116,28 +140,25 @@ impl Trainer {
         Ok(t.to_device(Device::Cpu).to_kind(Kind::Float).view([-1]).try_into()?)
     }
 
+    /// Critic inputs stacked as `[N, critic_input_len]` on the trainer's device.
+    pub(crate) fn critic_batch<'a>(&self, rows: impl IntoIterator<Item = &'a Vec<f32>>) -> Tensor {
+        let flat: Vec<f32> = rows.into_iter().flatten().copied().collect();
+        Tensor::from_slice(&flat).view([-1, critic_input_len(&self.layout) as i64]).to_device(self.device)
+    }
+
     /// Critic values (normalised) of critic inputs, no gradient.
     pub(crate) fn critic_values(&self, inputs: &[Vec<f32>]) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
         if inputs.is_empty() {
             return Ok((Vec::new(), Vec::new()));
         }
-        let flat: Vec<f32> = inputs.iter().flatten().copied().collect();
-        let x = Tensor::from_slice(&flat).view([inputs.len() as i64, -1]).to_device(self.device);
+        let x = self.critic_batch(inputs);
         let (m, l) = tch::no_grad(|| self.net.values(&x));
         Ok((Self::to_vec(&m)?, Self::to_vec(&l)?))
     }
 
     /// Critic inputs of every robot of `env`.
     pub(crate) fn critic_inputs(&self, env: &Env) -> Vec<Vec<f32>> {
-        let mut state = Vec::new();
-        obs::global_state_into(env, &self.layout, &mut state);
-        (0..env.robots().len())
-            .map(|i| {
-                let mut c = Vec::with_capacity(critic_input_len(&self.layout));
-                critic_input_into(&state, i, &self.layout, &mut c);
-                c
-            })
-            .collect()
+        critic_inputs(env, &self.layout)
     }
 
     /// Critic inputs of every robot of every env, in (env, robot) order.
@@ -147,14 +168,7 @@ impl Trainer {
 
     /// Observations and critic inputs of every robot of every env, in (env, robot) order.
     pub(crate) fn observe_all(&self) -> (Vec<Observation>, Vec<Vec<f32>>) {
-        let mut observations = Vec::new();
-        for slot in &self.slots {
-            for i in 0..slot.env.robots().len() {
-                let mut o = Observation::new(&self.layout);
-                obs::observe_into(&slot.env, &self.layout, i, &mut o);
-                observations.push(o);
-            }
-        }
+        let observations = self.slots.iter().flat_map(|slot| observations(&slot.env, &self.layout)).collect();
         (observations, self.all_critic_inputs())
     }
 

@@ -63,6 +63,18 @@ pub struct LevelStats {
 }
 
 impl LevelStats {
+    /// One minibatch's losses (explained variance is filled in per update).
+    pub(crate) fn of_losses(policy_loss: &Tensor, value_loss: &Tensor, entropy: &Tensor, approx_kl: f64, clipfrac: f64) -> Self {
+        Self {
+            policy_loss: policy_loss.double_value(&[]),
+            value_loss: value_loss.double_value(&[]),
+            entropy: entropy.double_value(&[]),
+            approx_kl,
+            clipfrac,
+            explained_variance: f64::NAN,
+        }
+    }
+
     pub(crate) fn add(&mut self, o: &LevelStats) {
         self.policy_loss += o.policy_loss;
         self.value_loss += o.value_loss;

@@ -137,11 +137,6 @@ impl Trainer {
         let t = &self.train;
         let dev = self.device;
         let floats = |v: Vec<f32>| Tensor::from_slice(&v).to_device(dev);
-        let critic_tensor = |rows: Vec<&Vec<f32>>| {
-            let w = rows.first().map_or(0, |r| r.len()) as i64;
-            let flat: Vec<f32> = rows.into_iter().flatten().copied().collect();
-            Tensor::from_slice(&flat).view([-1, w]).to_device(dev)
-        };
 
         // Local level.
         let batch = ObsBatch::new(&li.iter().map(|&i| &local[i].obs).collect::<Vec<_>>(), &self.layout, dev);
@@ -151,20 +146,13 @@ impl Trainer {
         let old_lp = floats(li.iter().map(|&i| local[i].logprob).collect());
         let adv = floats(li.iter().map(|&i| local_adv[i]).collect());
         let (pg_local, kl, cf) = policy_loss(&new_lp, &old_lp, &adv, t.clip_coef);
-        let (_, v_local) = self.net.values(&critic_tensor(li.iter().map(|&i| &local[i].critic).collect()));
+        let (_, v_local) = self.net.values(&self.critic_batch(li.iter().map(|&i| &local[i].critic)));
         let old_v = floats(li.iter().map(|&i| local[i].value).collect());
         let target = floats(li.iter().map(|&i| local_target[i]).collect());
         let vl_local = value_loss(&v_local, &old_v, &target, t.value_clip, t.huber_delta);
         let ent_local = entropy.mean(Kind::Float);
         let mut loss = &pg_local - &ent_local * t.ent_coef + &vl_local * t.vf_coef;
-        let local_stats = LevelStats {
-            policy_loss: pg_local.double_value(&[]),
-            value_loss: vl_local.double_value(&[]),
-            entropy: ent_local.double_value(&[]),
-            approx_kl: kl,
-            clipfrac: cf,
-            explained_variance: f64::NAN,
-        };
+        let local_stats = LevelStats::of_losses(&pg_local, &vl_local, &ent_local, kl, cf);
         let mut macro_stats = None;
 
         // Macro level (semi-MDP transitions), when allocation is learned.
@@ -176,20 +164,13 @@ impl Trainer {
             let old_lp = floats(mi.iter().map(|&i| macros[i].logprob).collect());
             let adv = floats(mi.iter().map(|&i| macro_adv[i]).collect());
             let (pg_macro, kl, cf) = policy_loss(&new_lp, &old_lp, &adv, t.clip_coef);
-            let (v_macro, _) = self.net.values(&critic_tensor(mi.iter().map(|&i| &macros[i].critic).collect()));
+            let (v_macro, _) = self.net.values(&self.critic_batch(mi.iter().map(|&i| &macros[i].critic)));
             let old_v = floats(mi.iter().map(|&i| macros[i].value).collect());
             let target = floats(mi.iter().map(|&i| macro_target[i]).collect());
             let vl_macro = value_loss(&v_macro, &old_v, &target, t.value_clip, t.huber_delta);
             let ent_macro = entropy.mean(Kind::Float);
             loss = loss + &pg_macro - &ent_macro * t.ent_coef + &vl_macro * t.vf_coef;
-            macro_stats = Some(LevelStats {
-                policy_loss: pg_macro.double_value(&[]),
-                value_loss: vl_macro.double_value(&[]),
-                entropy: ent_macro.double_value(&[]),
-                approx_kl: kl,
-                clipfrac: cf,
-                explained_variance: f64::NAN,
-            });
+            macro_stats = Some(LevelStats::of_losses(&pg_macro, &vl_macro, &ent_macro, kl, cf));
         }
         Ok((loss, local_stats, macro_stats))
     }
