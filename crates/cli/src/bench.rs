@@ -140,30 +140,62 @@ pub struct TrainBenchArgs {
     /// Experiment file; default: the shipped 3r5h10p.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Training iterations timed per method and device (after one warm-up iteration).
+    /// Training iterations timed per method, variant and device (after one warm-up iteration).
     #[arg(long, default_value_t = 2)]
     iterations: u64,
     /// libtorch threads.
     #[arg(long, default_value_t = 2)]
     threads: i32,
-    /// One JSON object per method and device.
+    /// Methods to time (repeatable); default: all three.
+    #[arg(long = "method")]
+    methods: Vec<hsam_policy::LearnedMethod>,
+    /// Also break every timed iteration into its stages (a table per method and variant).
+    #[arg(long)]
+    profile: bool,
+    /// One JSON object per method, variant and device.
     #[arg(long)]
     json: bool,
+}
+
+/// The two computations of the same networks that the bench puts side by side.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Variant {
+    /// POI tokens with history, gradients through every diffusion iteration, fp32.
+    PaperLiteral,
+    /// The config's `[policy]` as given (static POIs, one-step gradient by default).
+    Default,
+}
+
+impl Variant {
+    fn name(self) -> &'static str {
+        match self {
+            Variant::PaperLiteral => "paper-literal",
+            Variant::Default => "default",
+        }
+    }
 }
 
 #[derive(Serialize)]
 struct TrainBench {
     device: String,
     method: String,
+    variant: &'static str,
+    /// Whole loop: rollout + update + validation amortised over `validate_every`.
     env_steps_per_s: f64,
     rollout_ms: f64,
     update_ms: f64,
+    /// One validation run (`validation_episodes` episodes) divided by `validate_every`.
+    validation_ms: f64,
     infer_ms: f64,
     infer_batch: usize,
+    /// Stage → ms per iteration (with `--profile`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    profile: Vec<(&'static str, f64)>,
 }
 
-/// `hsam bench train`: whole training iterations, the update alone, and
-/// policy inference at the rollout batch size.
+/// `hsam bench train`: whole training iterations (validation included, as
+/// `hsam train` runs it), the update alone, and policy inference at the
+/// rollout batch size, for the paper-literal and the default computation.
 pub fn train(a: TrainBenchArgs) -> Result<()> {
     if a.iterations < 1 || a.threads < 1 {
         anyhow::bail!("--iterations and --threads must be at least 1");
@@ -177,59 +209,121 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
     if crate::train_cmd::load_libtorch_cuda().is_ok() && tch::Cuda::is_available() {
         devices.push(tch::Device::Cuda(0));
     }
+    let methods = if a.methods.is_empty() { hsam_policy::LearnedMethod::ALL.to_vec() } else { a.methods.clone() };
     if !a.json {
-        println!("| device | method | env-steps/s (whole iterations) | rollout ms | update ms | inference ms (batch) |");
-        println!("|---|---|---|---|---|---|");
+        println!(
+            "| device | method | variant | env-steps/s (whole loop) | rollout ms | update ms | validation ms | inference ms (batch) |"
+        );
+        println!("|---|---|---|---|---|---|---|---|");
     }
+    let mut profiles = Vec::new();
     for &device in &devices {
-        for method in hsam_policy::LearnedMethod::ALL {
-            let mut t = hsam_train::Trainer::new(exp.sim.clone(), exp.policy.clone(), exp.train.clone(), method, 0, device)?;
-            t.iterate()?;
-            let (mut steps, mut secs, mut roll, mut upd) = (0.0, 0.0, 0.0, 0.0);
-            for _ in 0..a.iterations {
-                let s = t.iterate()?;
-                steps += (exp.train.num_envs * exp.train.num_steps) as f64;
-                secs += s.rollout_s + s.update_s;
-                roll += s.rollout_s;
-                upd += s.update_s;
-            }
-            let n = a.iterations as f64;
-            // Inference at the rollout batch: every robot of every env.
-            let layout = ObsLayout::new(&exp.sim);
-            let batch_n = exp.train.num_envs * exp.sim.robots.count;
-            let env = Env::new(exp.sim.clone(), 1)?;
-            let obs: Vec<Observation> = (0..batch_n)
-                .map(|k| {
-                    let mut o = Observation::new(&layout);
-                    obs::observe_into(&env, &layout, k % exp.sim.robots.count, &mut o);
-                    o
-                })
-                .collect();
-            let calls = 30;
-            let start = Instant::now();
-            for _ in 0..calls {
-                let b = hsam_policy::ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &layout, device);
-                let out = tch::no_grad(|| t.net.actor(&b));
-                let _: Vec<f32> = out.local_mean.to_device(tch::Device::Cpu).view([-1]).try_into()?;
-            }
-            let r = TrainBench {
-                device: format!("{device:?}").to_lowercase(),
-                method: method.name().to_string(),
-                env_steps_per_s: steps / secs,
-                rollout_ms: 1e3 * roll / n,
-                update_ms: 1e3 * upd / n,
-                infer_ms: 1e3 * start.elapsed().as_secs_f64() / f64::from(calls),
-                infer_batch: batch_n,
-            };
-            if a.json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
-                    "| {} | {} | {:.0} | {:.0} | {:.0} | {:.2} ({}) |",
-                    r.device, r.method, r.env_steps_per_s, r.rollout_ms, r.update_ms, r.infer_ms, r.infer_batch
-                );
+        for &method in &methods {
+            for variant in [Variant::PaperLiteral, Variant::Default] {
+                let policy = match variant {
+                    Variant::PaperLiteral => exp.policy.paper_literal(),
+                    Variant::Default => exp.policy.clone(),
+                };
+                let r = time_training(&exp, policy, method, variant, device, &a)?;
+                if a.json {
+                    println!("{}", serde_json::to_string(&r)?);
+                } else {
+                    println!(
+                        "| {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.2} ({}) |",
+                        r.device,
+                        r.method,
+                        r.variant,
+                        r.env_steps_per_s,
+                        r.rollout_ms,
+                        r.update_ms,
+                        r.validation_ms,
+                        r.infer_ms,
+                        r.infer_batch
+                    );
+                }
+                profiles.push(r);
             }
         }
     }
+    if a.profile && !a.json {
+        for r in &profiles {
+            let total: f64 = r.profile.iter().map(|(_, ms)| ms).sum();
+            println!("\n{} {} ({}), ms per iteration:\n\n| stage | ms | % |\n|---|---|---|", r.method, r.variant, r.device);
+            for (stage, ms) in &r.profile {
+                println!("| {stage} | {ms:.0} | {:.1} |", 100.0 * ms / total);
+            }
+            println!("| total | {total:.0} | 100 |");
+        }
+    }
     Ok(())
+}
+
+fn time_training(
+    exp: &Experiment,
+    policy: hsam_policy::PolicyConfig,
+    method: hsam_policy::LearnedMethod,
+    variant: Variant,
+    device: tch::Device,
+    a: &TrainBenchArgs,
+) -> Result<TrainBench> {
+    let mut t = hsam_train::Trainer::new(exp.sim.clone(), policy, exp.train.clone(), method, 0, device)?;
+    t.iterate()?;
+    if a.profile {
+        t.laps = hsam_policy::Laps::enabled();
+    }
+    let (mut steps, mut roll, mut upd, mut other) = (0.0, 0.0, 0.0, 0.0);
+    for _ in 0..a.iterations {
+        let start = Instant::now();
+        let s = t.iterate()?;
+        let whole = start.elapsed().as_secs_f64();
+        steps += (exp.train.num_envs * exp.train.num_steps) as f64;
+        roll += s.rollout_s;
+        upd += s.update_s;
+        other += whole - s.rollout_s - s.update_s;
+    }
+    // Validation as `hsam train` runs it: every `validate_every` iterations.
+    let start = Instant::now();
+    let v = crate::train_cmd::validate(&t, exp.train.validation_episodes)?;
+    let validation = start.elapsed().as_secs_f64() / exp.train.validate_every.max(1) as f64;
+    if v.episodes == 0 && exp.train.validation_episodes > 0 {
+        anyhow::bail!("validation ran no episode");
+    }
+    let n = a.iterations as f64;
+    let mut profile = Vec::new();
+    if a.profile {
+        let mut laps = std::mem::take(&mut t.laps);
+        laps.add("advantages (GAE, value norm)", other);
+        laps.add("validation (amortised)", validation * n);
+        profile = laps.totals.iter().map(|&(stage, s)| (stage, 1e3 * s / n)).collect();
+    }
+    // Inference at the rollout batch: every robot of every env.
+    let layout = ObsLayout::new(&exp.sim);
+    let batch_n = exp.train.num_envs * exp.sim.robots.count;
+    let env = Env::new(exp.sim.clone(), 1)?;
+    let obs: Vec<Observation> = (0..batch_n)
+        .map(|k| {
+            let mut o = Observation::new(&layout);
+            obs::observe_into(&env, &layout, k % exp.sim.robots.count, &mut o);
+            o
+        })
+        .collect();
+    let calls = 30;
+    let start = Instant::now();
+    for _ in 0..calls {
+        let b = hsam_policy::ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &layout, device);
+        let out = tch::no_grad(|| t.net.actor(&b));
+        let _: Vec<f32> = out.local_mean.to_device(tch::Device::Cpu).view([-1]).try_into()?;
+    }
+    Ok(TrainBench {
+        device: format!("{device:?}").to_lowercase(),
+        method: method.name().to_string(),
+        variant: variant.name(),
+        env_steps_per_s: steps / (roll + upd + other + validation * n),
+        rollout_ms: 1e3 * roll / n,
+        update_ms: 1e3 * upd / n,
+        validation_ms: 1e3 * validation,
+        infer_ms: 1e3 * start.elapsed().as_secs_f64() / f64::from(calls),
+        infer_batch: batch_n,
+        profile,
+    })
 }

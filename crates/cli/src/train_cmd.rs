@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use hsam_eval::{Split, Summary, evaluate_serial, scenario_seeds};
+use hsam_eval::{Split, Summary, evaluate_lockstep, scenario_seeds};
 use hsam_policy::LearnedMethod;
 use hsam_train::{ActionMode, IterationStats, LearnedController, TrainError, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -216,9 +216,11 @@ pub fn read_log(path: &std::path::Path, up_to: u64) -> Result<Vec<LogRow>> {
     Ok(rows)
 }
 
-fn validate(t: &Trainer, episodes: usize) -> Result<Summary> {
+pub fn validate(t: &Trainer, episodes: usize) -> Result<Summary> {
     let seeds = scenario_seeds(Split::Validation, t.seed, episodes);
-    let eps = evaluate_serial(&t.sim, || LearnedController::new(&t.net, ActionMode::Deterministic, t.device), &seeds, &|| {})?;
+    // All validation episodes in lockstep: one inference call per step for all of them.
+    let mut ctrl = LearnedController::new(&t.net, ActionMode::Deterministic, t.device);
+    let eps = evaluate_lockstep(&t.sim, &mut ctrl, &seeds, episodes, &|| {})?;
     Ok(Summary::of(t.method.name(), &t.sim.name, &eps))
 }
 

@@ -109,13 +109,89 @@ pub fn run_episode(
     while !env.is_done() {
         action.clear(n);
         ctrl.act(env, &mut action).map_err(|source| EvalError::Controller { seed, source })?;
-        env.step_into(&action, &mut step).map_err(|source| EvalError::Sim { seed, source })?;
-        fold.observe(env, &step);
+        advance(env, &action, &mut step, &mut fold, seed)?;
         if let Some(t) = record.as_deref_mut() {
             t.push(env, Some(&step));
         }
     }
     Ok(fold.finish(env, seed))
+}
+
+/// The body of every step loop: step `env` with `action`, fold the outcome.
+fn advance(env: &mut Env, action: &Action, step: &mut StepOutcome, fold: &mut MetricsFold, seed: u64) -> Result<(), EvalError> {
+    env.step_into(action, step).map_err(|source| EvalError::Sim { seed, source })?;
+    fold.observe(env, step);
+    Ok(())
+}
+
+/// A controller that acts for several episodes at once, e.g. a learned
+/// policy making one batched inference call per step for all of them.
+/// Slots are numbered `0..width`; each holds one episode at a time.
+pub trait BatchController {
+    /// A new episode of `env` (scenario `seed`) starts in `slot`.
+    fn reset(&mut self, slot: usize, env: &Env, seed: u64) -> Result<(), ControllerError>;
+    /// Fills `actions[k]` (cleared) for the episode `live[k] = (slot, env)`.
+    fn act(&mut self, live: &[(usize, &Env)], actions: &mut [Action]) -> Result<(), ControllerError>;
+}
+
+/// One episode in progress in a lockstep evaluation.
+struct Running {
+    index: usize,
+    seed: u64,
+    env: Env,
+    fold: MetricsFold,
+}
+
+/// Plays the episodes of `seeds` with up to `width` of them stepped in
+/// lockstep, one [`BatchController::act`] call per step for all live ones;
+/// a finished episode's slot takes the next seed. Results come in seed
+/// order and depend only on (config, seeds, width, controller); a batched
+/// policy's floating point may differ from [`evaluate_serial`]'s at other
+/// batch sizes, so compare results at equal width.
+pub fn evaluate_lockstep(
+    cfg: &SimConfig,
+    ctrl: &mut dyn BatchController,
+    seeds: &[u64],
+    width: usize,
+    tick: &dyn Fn(),
+) -> Result<Vec<EpisodeMetrics>, EvalError> {
+    let mut results: Vec<Option<EpisodeMetrics>> = vec![None; seeds.len()];
+    let mut slots: Vec<Option<Running>> = (0..width.max(1)).map(|_| None).collect();
+    let mut next = 0;
+    let mut step = StepOutcome::default();
+    let mut actions: Vec<Action> = Vec::new();
+    loop {
+        for (slot, running) in slots.iter_mut().enumerate() {
+            if running.is_none() && next < seeds.len() {
+                let seed = seeds[next];
+                let env = Env::new(cfg.clone(), seed).map_err(|source| EvalError::Sim { seed, source })?;
+                ctrl.reset(slot, &env, seed).map_err(|source| EvalError::Controller { seed, source })?;
+                *running = Some(Running { index: next, seed, fold: MetricsFold::new(&env), env });
+                next += 1;
+            }
+        }
+        let live: Vec<(usize, &Env)> = slots.iter().enumerate().filter_map(|(k, r)| r.as_ref().map(|r| (k, &r.env))).collect();
+        if live.is_empty() {
+            break;
+        }
+        let first_seed = slots.iter().flatten().map(|r| r.seed).next().unwrap_or_default();
+        actions.resize_with(live.len(), || Action::zeros(cfg.robots.count));
+        for a in &mut actions {
+            a.clear(cfg.robots.count);
+        }
+        ctrl.act(&live, &mut actions[..live.len()]).map_err(|source| EvalError::Controller { seed: first_seed, source })?;
+        for (running, action) in slots.iter_mut().filter(|r| r.is_some()).zip(&actions) {
+            let Some(r) = running else { continue };
+            advance(&mut r.env, action, &mut step, &mut r.fold, r.seed)?;
+            if r.env.is_done() {
+                if let Some(r) = running.take() {
+                    results[r.index] = Some(r.fold.finish(&r.env, r.seed));
+                    tick();
+                }
+            }
+        }
+    }
+    Ok(results.into_iter().flatten().collect())
 }
 
 /// Plays and records one episode.

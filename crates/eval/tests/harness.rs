@@ -130,6 +130,45 @@ fn results_do_not_depend_on_thread_count() {
     }
 }
 
+/// One classical controller per slot: lockstep play must equal playing the
+/// episodes one by one, at every width (episodes of different lengths
+/// finish at different steps and their slots take the next seeds).
+struct PerSlot {
+    method: Method,
+    slots: Vec<Box<dyn Controller>>,
+}
+
+impl hsam_eval::BatchController for PerSlot {
+    fn reset(&mut self, slot: usize, env: &Env, seed: u64) -> Result<(), ControllerError> {
+        while self.slots.len() <= slot {
+            self.slots.push(Box::new(self.method.build(&BaselineConfig::default())));
+        }
+        self.slots[slot].reset(env, seed)
+    }
+    fn act(&mut self, live: &[(usize, &Env)], actions: &mut [Action]) -> Result<(), ControllerError> {
+        for (&(slot, env), a) in live.iter().zip(actions) {
+            self.slots[slot].act(env, a)?;
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn lockstep_play_equals_one_by_one() {
+    let seeds = scenario_seeds(Split::Validation, 3, 13);
+    let cfg = shipped(0);
+    for m in [Method::GreedyOrca, Method::RtaOrca] {
+        let serial = hsam_eval::evaluate_serial(&cfg, || m.build(&BaselineConfig::default()), &seeds, &|| {}).unwrap();
+        for width in [1, 4, 13, 20] {
+            let ticks = std::cell::Cell::new(0);
+            let mut ctrl = PerSlot { method: m, slots: Vec::new() };
+            let lock = hsam_eval::evaluate_lockstep(&cfg, &mut ctrl, &seeds, width, &|| ticks.set(ticks.get() + 1)).unwrap();
+            assert_eq!(lock, serial, "{m}, width {width}");
+            assert_eq!(ticks.get(), seeds.len());
+        }
+    }
+}
+
 #[test]
 fn seed_splits_do_not_overlap() {
     let a = scenario_seeds(Split::Train, 0, 1000);

@@ -81,10 +81,60 @@ pub struct PolicyConfig {
     /// Upper bound of the local log-std (−0.7: 0.50 m/s); noise beyond is clipped away by the env.
     #[serde(default = "d_log_std_max")]
     pub log_std_max: f64,
+    /// How POI tokens enter the encoder (default `static`; `history` is the paper as written).
+    #[serde(default)]
+    pub poi_tokens: PoiTokens,
+    /// Precision of the encoder's dense layers (default `fp32`).
+    #[serde(default)]
+    pub precision: Precision,
     #[serde(default)]
     pub hypergraph: HypergraphConfig,
     #[serde(default)]
     pub diffusion: DiffusionConfig,
+}
+
+/// How POI tokens enter the spatial-temporal encoder.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PoiTokens {
+    /// POIs do not move: they are embedded once per sample, are keys and
+    /// values of every frame's spatial attention (projected once), query it
+    /// at the current frame only, and go through temporal and cross-modal
+    /// attention as one-frame sequences. With a one-frame history this is
+    /// the paper's encoder exactly; with H frames it runs 42 instead of 72
+    /// tokens at 3r5h10p.
+    #[default]
+    Static,
+    /// The paper as written: POI tokens repeated over every history frame,
+    /// through spatial, temporal and cross-modal attention like any entity.
+    History,
+}
+
+/// Precision of the encoder's dense layers (embeddings, attention
+/// projections, feed-forward, fusion).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Precision {
+    #[default]
+    Fp32,
+    /// Inputs and weights cast to bfloat16 for the matrix product (fp32
+    /// accumulation in oneDNN, output back in fp32; weights, attention
+    /// softmax, LayerNorms, diffusion, heads, critics and Adam stay fp32).
+    Bf16,
+}
+
+/// How the gradient reaches through the diffusion's fixed-point iteration.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DiffusionGradient {
+    /// Iterate without recording a graph, then recompute the last iteration
+    /// from the detached previous iterate with the graph (Jacobian-free
+    /// backprop, Fung et al. 2022): the forward value is the unrolled one,
+    /// the backward costs one iteration instead of k.
+    #[default]
+    OneStep,
+    /// The paper as written: back-propagate through every unrolled iteration.
+    Unrolled,
 }
 
 /// Hypergraph construction from positions (paper §IV-B).
@@ -112,9 +162,12 @@ pub struct DiffusionConfig {
     /// Stop when ‖G(k+1) − G(k)‖ / ‖G(k+1)‖ ≤ epsilon (every sample of the batch).
     #[serde(default = "d_eps")]
     pub epsilon: f64,
-    /// At most this many iterations (gradients flow through all of them).
+    /// At most this many iterations.
     #[serde(default = "d_kmax")]
     pub k_max: i64,
+    /// Gradient through the iterations (default `one-step`; `unrolled` is the paper as written).
+    #[serde(default)]
+    pub gradient: DiffusionGradient,
 }
 
 fn d_model() -> i64 {
@@ -168,7 +221,7 @@ impl Default for HypergraphConfig {
 
 impl Default for DiffusionConfig {
     fn default() -> Self {
-        Self { p: d_p(), alpha: d_alpha(), epsilon: d_eps(), k_max: d_kmax() }
+        Self { p: d_p(), alpha: d_alpha(), epsilon: d_eps(), k_max: d_kmax(), gradient: DiffusionGradient::default() }
     }
 }
 
@@ -184,6 +237,8 @@ impl Default for PolicyConfig {
             init_log_std: d_log_std(),
             log_std_min: d_log_std_min(),
             log_std_max: d_log_std_max(),
+            poi_tokens: PoiTokens::default(),
+            precision: Precision::default(),
             hypergraph: HypergraphConfig::default(),
             diffusion: DiffusionConfig::default(),
         }
@@ -200,6 +255,17 @@ pub struct PolicyConfigError {
 }
 
 impl PolicyConfig {
+    /// The same networks computed exactly as the paper writes them: POI
+    /// tokens with history, gradients through every diffusion iteration, fp32.
+    pub fn paper_literal(&self) -> Self {
+        Self {
+            poi_tokens: PoiTokens::History,
+            precision: Precision::Fp32,
+            diffusion: DiffusionConfig { gradient: DiffusionGradient::Unrolled, ..self.diffusion.clone() },
+            ..self.clone()
+        }
+    }
+
     pub fn validate(&self) -> Result<(), PolicyConfigError> {
         let e = |field, expected, got: &dyn std::fmt::Display| Err(PolicyConfigError { field, expected, got: got.to_string() });
         for (f, v) in [("d_model", self.d_model), ("heads", self.heads), ("ffn", self.ffn), ("hidden", self.hidden)] {

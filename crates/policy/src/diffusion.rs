@@ -13,7 +13,9 @@
 //! initialisation). The learned σ and η parameterise the diffusion map N.
 //!
 //! iterated from G(0) = E until ‖G(k+1) − G(k)‖ / ‖G(k+1)‖ ≤ ε for every
-//! sample, or K_max iterations, with gradients through the unrolled loop.
+//! sample, or K_max iterations, with gradients through the unrolled loop
+//! (`gradient = "unrolled"`) or through the last iteration only (`"one-step"`,
+//! the default: Jacobian-free backprop of the fixed point).
 //!
 //! Positivity: x^p and x^{1/p} need non-negative inputs. X⁺ = softplus(X_ST),
 //! and both MLPs end in a softplus, so every quantity raised to a power is
@@ -24,7 +26,7 @@
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
-use crate::config::DiffusionConfig;
+use crate::config::{DiffusionConfig, DiffusionGradient};
 use crate::encoder::linear;
 use crate::hypergraph::Hypergraph;
 
@@ -107,28 +109,44 @@ impl Diffusion {
         self.eta.forward(&(z * Self::dv_inv_sqrt(hg))) * hg.valid.unsqueeze(-1)
     }
 
+    /// One iteration: (α N(G) + (1 − α) E) / φ(·).
+    fn iterate(&self, hg: &Hypergraph, g: &Tensor, e: &Tensor) -> Tensor {
+        let a = self.cfg.alpha;
+        let f = self.diffusion_map(hg, g) * a + e * (1.0 - a);
+        &f / self.phi(hg, &f)
+    }
+
     /// Diffuses vertex features `x_st` `[B, N, d]` on `hg`.
+    ///
+    /// With [`DiffusionGradient::OneStep`] and a graph to record (`x_st`
+    /// requires grad), the iterations run without a graph and the last one
+    /// is recomputed from the detached previous iterate with it: the same
+    /// values, gradients of one iteration (plus E's direct path).
     pub fn forward(&self, hg: &Hypergraph, x_st: &Tensor) -> Diffused {
         let vf = hg.valid.unsqueeze(-1);
         let x_pos = x_st.softplus() * &vf;
         let e = &x_pos / self.phi(hg, &x_pos);
-        let a = self.cfg.alpha;
+        let one_step = self.cfg.gradient == DiffusionGradient::OneStep && x_st.requires_grad();
+        let step = |g: &Tensor| if one_step { tch::no_grad(|| self.iterate(hg, g, &e)) } else { self.iterate(hg, g, &e) };
+        let mut prev = e.shallow_clone();
         let mut g = e.shallow_clone();
         let mut iterations = 0;
         let mut last_change = f64::INFINITY;
         while iterations < self.cfg.k_max {
-            let f = self.diffusion_map(hg, &g) * a + &e * (1.0 - a);
-            let next = &f / self.phi(hg, &f);
+            let next = step(&g);
             iterations += 1;
             last_change = tch::no_grad(|| {
                 let num = (&next - &g).square().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float).sqrt();
                 let den = next.square().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float).sqrt().clamp_min(EPS);
                 (num / den).max().double_value(&[])
             });
-            g = next;
+            prev = std::mem::replace(&mut g, next);
             if last_change <= self.cfg.epsilon {
                 break;
             }
+        }
+        if one_step {
+            g = self.iterate(hg, &prev.detach(), &e);
         }
         Diffused { g, iterations, last_change }
     }
@@ -213,5 +231,35 @@ mod tests {
             let g = v.grad();
             assert!(g.defined() && g.isfinite().all().int64_value(&[]) == 1, "{name}");
         }
+    }
+
+    /// The one-step gradient changes the backward only: the forward equals
+    /// the unrolled one, and every parameter still gets a finite, non-zero gradient.
+    #[test]
+    fn one_step_gradient_keeps_the_unrolled_forward() {
+        let (pos, valid, x) = random_case(17, 3, 10, 16);
+        let hg = hypergraph::build(&pos, &valid, 3, 5.0);
+        // The same weights for both rules (copied: tests share libtorch's global generator).
+        let (reference, _) = model(4);
+        let run = |gradient| {
+            let mut vs = VarStore::new(Device::Cpu);
+            let m = Diffusion::new(&vs.root(), 16, &DiffusionConfig { gradient, ..DiffusionConfig::default() });
+            vs.copy(&reference).unwrap();
+            let x = x.copy().set_requires_grad(true);
+            let out = m.forward(&hg, &x);
+            out.g.sum(Kind::Float).backward();
+            for (name, v) in vs.variables() {
+                let g = v.grad();
+                assert!(g.defined() && g.isfinite().all().int64_value(&[]) == 1, "{gradient:?}: {name}");
+                assert!(g.abs().sum(Kind::Float).double_value(&[]) > 0.0, "{gradient:?}: {name} has a zero gradient");
+            }
+            (out.g.detach(), out.iterations, x.grad())
+        };
+        let (g1, k1, dx1) = run(DiffusionGradient::OneStep);
+        let (gu, ku, dxu) = run(DiffusionGradient::Unrolled);
+        assert_eq!(k1, ku);
+        assert!(k1 >= 2, "the case must iterate more than once to tell the rules apart");
+        assert!((&g1 - &gu).abs().max().double_value(&[]) < 1e-6);
+        assert!((&dx1 - &dxu).abs().max().double_value(&[]) > 0.0, "the one-step rule should change the input gradient");
     }
 }

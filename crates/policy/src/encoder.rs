@@ -3,6 +3,13 @@
 //! entity, fused by cross-modal attention (spatial queries temporal and the
 //! reverse, MulT-style) into one vector per vertex, X_ST.
 //!
+//! POIs do not move. With `poi_tokens = "static"` (default) they are not
+//! repeated over the history: every frame's spatial attention reads their
+//! keys and values (projected once per sample), they query it at the
+//! current frame only, and their temporal and cross-modal sequences have one
+//! frame. `"history"` runs them through every frame as the paper writes it;
+//! with a one-frame history the two are the same computation (tested).
+//!
 //! Masking: keys of padded / out-of-range entities (and frames) get an
 //! additive −1e9, so they receive no attention weight; outputs of masked
 //! queries are set to zero. A query whose keys are all masked (an entity
@@ -13,7 +20,7 @@ use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
 use crate::batch::ObsBatch;
-use crate::config::PolicyConfig;
+use crate::config::{PoiTokens, PolicyConfig, Precision};
 use crate::features::{HUMAN_WIDTH, POI_WIDTH, Scaled};
 
 const MASKED: f64 = -1e9;
@@ -23,37 +30,100 @@ pub fn linear(vs: nn::Path, i: i64, o: i64, gain: f64) -> nn::Linear {
     nn::linear(vs, i, o, nn::LinearConfig { ws_init: nn::Init::Orthogonal { gain }, bs_init: Some(nn::Init::Const(0.0)), bias: true })
 }
 
+/// A linear layer computed at the configured precision: under `bf16` the
+/// input and the (fp32) weights are cast to bfloat16 for the product and
+/// the output comes back as fp32, so gradients reach fp32 weights.
+#[derive(Debug)]
+pub struct Dense {
+    lin: nn::Linear,
+    precision: Precision,
+}
+
+impl Dense {
+    pub fn new(vs: nn::Path, i: i64, o: i64, gain: f64, precision: Precision) -> Self {
+        Self { lin: linear(vs, i, o, gain), precision }
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        match self.precision {
+            Precision::Fp32 => self.lin.forward(x),
+            Precision::Bf16 => {
+                let b = self.lin.bs.as_ref().map(|b| b.to_kind(Kind::BFloat16));
+                x.to_kind(Kind::BFloat16).linear(&self.lin.ws.to_kind(Kind::BFloat16), b.as_ref()).to_kind(Kind::Float)
+            }
+        }
+    }
+}
+
 /// Multi-head attention on `Tensor::scaled_dot_product_attention` (fused).
 #[derive(Debug)]
 pub struct MultiHead {
-    q: nn::Linear,
-    k: nn::Linear,
-    v: nn::Linear,
-    o: nn::Linear,
+    q: Dense,
+    k: Dense,
+    v: Dense,
+    o: Dense,
     heads: i64,
 }
 
+/// Keys and values split into heads: `[B, heads, L, d / heads]` each.
+#[derive(Debug)]
+pub struct KeysValues {
+    pub k: Tensor,
+    pub v: Tensor,
+}
+
+impl KeysValues {
+    /// Keys of `self` then of `other` (same batch and heads).
+    fn cat(&self, other: &KeysValues) -> KeysValues {
+        KeysValues { k: Tensor::cat(&[&self.k, &other.k], 2), v: Tensor::cat(&[&self.v, &other.v], 2) }
+    }
+
+    /// Batch rows `[B·H, ..]` viewed as `[B, H, ..]`, one frame `h` taken: `[B, ..]`.
+    fn frame(&self, b: i64, frames: i64, h: i64) -> KeysValues {
+        let pick = |t: &Tensor| {
+            let s = t.size();
+            t.view([b, frames, s[1], s[2], s[3]]).select(1, h)
+        };
+        KeysValues { k: pick(&self.k), v: pick(&self.v) }
+    }
+
+    /// `[B, ..]` repeated for each of `frames` frames: `[B·frames, ..]`.
+    fn repeat_frames(&self, frames: i64) -> KeysValues {
+        let rep = |t: &Tensor| {
+            let s = t.size();
+            t.unsqueeze(1).expand([s[0], frames, s[1], s[2], s[3]], false).reshape([s[0] * frames, s[1], s[2], s[3]])
+        };
+        KeysValues { k: rep(&self.k), v: rep(&self.v) }
+    }
+}
+
 impl MultiHead {
-    pub fn new(vs: &nn::Path, d: i64, heads: i64) -> Self {
+    pub fn new(vs: &nn::Path, d: i64, heads: i64, precision: Precision) -> Self {
         let g = 1.0;
         Self {
-            q: linear(vs / "q", d, d, g),
-            k: linear(vs / "k", d, d, g),
-            v: linear(vs / "v", d, d, g),
-            o: linear(vs / "o", d, d, g),
+            q: Dense::new(vs / "q", d, d, g, precision),
+            k: Dense::new(vs / "k", d, d, g, precision),
+            v: Dense::new(vs / "v", d, d, g, precision),
+            o: Dense::new(vs / "o", d, d, g, precision),
             heads,
         }
     }
 
-    /// Per-head queries `[B, h, Lq, dh]`, keys and values `[B, h, Lk, dh]`,
-    /// and the additive key mask `[B, 1, 1, Lk]`.
-    fn project(&self, query: &Tensor, context: &Tensor, key_valid: &Tensor) -> (Tensor, Tensor, Tensor, Tensor) {
-        let (b, lq, d) = query.size3().unwrap_or((0, 0, 0));
-        let lk = context.size()[1];
-        let dh = d / self.heads;
-        let split = |x: Tensor, l: i64| x.view([b, l, self.heads, dh]).transpose(1, 2);
-        let bias = key_valid.logical_not().to_kind(Kind::Float).multiply_scalar(MASKED).view([b, 1, 1, lk]);
-        (split(self.q.forward(query), lq), split(self.k.forward(context), lk), split(self.v.forward(context), lk), bias)
+    /// `[B, L, d]` → `[B, heads, L, d / heads]`.
+    fn split(&self, x: Tensor) -> Tensor {
+        let (b, l, d) = x.size3().unwrap_or((0, 0, 0));
+        x.view([b, l, self.heads, d / self.heads]).transpose(1, 2)
+    }
+
+    /// Projected keys and values of `context` `[B, L, d]`.
+    pub fn keys_values(&self, context: &Tensor) -> KeysValues {
+        KeysValues { k: self.split(self.k.forward(context)), v: self.split(self.v.forward(context)) }
+    }
+
+    /// The additive key mask `[B, 1, 1, Lk]` of `key_valid` `[B, Lk]`.
+    fn key_bias(key_valid: &Tensor) -> Tensor {
+        let s = key_valid.size();
+        key_valid.logical_not().to_kind(Kind::Float).multiply_scalar(MASKED).view([s[0], 1, 1, s[1]])
     }
 
     /// The attention weights that [`MultiHead::forward`] applies, written
@@ -62,19 +132,26 @@ impl MultiHead {
     /// # Shapes
     /// as `forward` → `[B, heads, Lq, Lk]`.
     pub fn weights(&self, query: &Tensor, context: &Tensor, key_valid: &Tensor) -> Tensor {
-        let (q, k, _, bias) = self.project(query, context, key_valid);
+        let q = self.split(self.q.forward(query));
+        let kv = self.keys_values(context);
         let dh = q.size()[3];
-        (q.matmul(&k.transpose(-2, -1)) / (dh as f64).sqrt() + bias).softmax(-1, Kind::Float)
+        (q.matmul(&kv.k.transpose(-2, -1)) / (dh as f64).sqrt() + Self::key_bias(key_valid)).softmax(-1, Kind::Float)
+    }
+
+    /// `query` `[B, Lq, d]` attends to projected keys and values with
+    /// validity `key_valid` `[B, Lk]` → `[B, Lq, d]`.
+    pub fn attend(&self, query: &Tensor, kv: &KeysValues, key_valid: &Tensor) -> Tensor {
+        let (b, lq, d) = query.size3().unwrap_or((0, 0, 0));
+        let q = self.split(self.q.forward(query));
+        let a = Tensor::scaled_dot_product_attention(&q, &kv.k, &kv.v, Some(Self::key_bias(key_valid)), 0.0, false, None, false);
+        self.o.forward(&a.transpose(1, 2).reshape([b, lq, d]))
     }
 
     /// # Shapes
     /// `query`: `[B, Lq, d]`, `context`: `[B, Lk, d]`, `key_valid`: `[B, Lk]`
     /// (bool) → `[B, Lq, d]`.
     pub fn forward(&self, query: &Tensor, context: &Tensor, key_valid: &Tensor) -> Tensor {
-        let (b, lq, d) = query.size3().unwrap_or((0, 0, 0));
-        let (q, k, v, bias) = self.project(query, context, key_valid);
-        let a = Tensor::scaled_dot_product_attention(&q, &k, &v, Some(bias), 0.0, false, None, false);
-        self.o.forward(&a.transpose(1, 2).reshape([b, lq, d]))
+        self.attend(query, &self.keys_values(context), key_valid)
     }
 }
 
@@ -83,18 +160,18 @@ impl MultiHead {
 pub struct Block {
     attn: MultiHead,
     ln1: nn::LayerNorm,
-    ff1: nn::Linear,
-    ff2: nn::Linear,
+    ff1: Dense,
+    ff2: Dense,
     ln2: nn::LayerNorm,
 }
 
 impl Block {
-    pub fn new(vs: &nn::Path, d: i64, heads: i64, ffn: i64) -> Self {
+    pub fn new(vs: &nn::Path, d: i64, heads: i64, ffn: i64, precision: Precision) -> Self {
         Self {
-            attn: MultiHead::new(&(vs / "attn"), d, heads),
+            attn: MultiHead::new(&(vs / "attn"), d, heads, precision),
             ln1: nn::layer_norm(vs / "ln1", vec![d], Default::default()),
-            ff1: linear(vs / "ff1", d, ffn, 2f64.sqrt()),
-            ff2: linear(vs / "ff2", ffn, d, 1.0),
+            ff1: Dense::new(vs / "ff1", d, ffn, 2f64.sqrt(), precision),
+            ff2: Dense::new(vs / "ff2", ffn, d, 1.0, precision),
             ln2: nn::layer_norm(vs / "ln2", vec![d], Default::default()),
         }
     }
@@ -104,67 +181,97 @@ impl Block {
         self.attn.weights(x, x, valid)
     }
 
+    /// Projected keys and values of `x` for this block's attention.
+    pub fn keys_values(&self, x: &Tensor) -> KeysValues {
+        self.attn.keys_values(x)
+    }
+
+    /// The block on queries `x` `[B, Lq, d]` (validity `valid` `[B, Lq]`)
+    /// attending to `kv` (validity `key_valid` `[B, Lk]`) → `[B, Lq, d]`,
+    /// masked rows zero.
+    pub fn forward_with(&self, x: &Tensor, valid: &Tensor, kv: &KeysValues, key_valid: &Tensor) -> Tensor {
+        let x = self.ln1.forward(&(x + self.attn.attend(x, kv, key_valid)));
+        let x = self.ln2.forward(&(&x + self.ff2.forward(&self.ff1.forward(&x).relu())));
+        x * valid.unsqueeze(-1).to_kind(Kind::Float)
+    }
+
+    /// Self-attention block.
+    ///
     /// # Shapes
     /// `x`: `[B, L, d]`, `valid`: `[B, L]` → `[B, L, d]` (masked rows zero).
     pub fn forward(&self, x: &Tensor, valid: &Tensor) -> Tensor {
-        let x = self.ln1.forward(&(x + self.attn.forward(x, x, valid)));
-        let x = self.ln2.forward(&(&x + self.ff2.forward(&self.ff1.forward(&x).relu())));
-        x * valid.unsqueeze(-1).to_kind(Kind::Float)
+        self.forward_with(x, valid, &self.keys_values(x), valid)
     }
 }
 
 /// The spatial-temporal encoder.
 #[derive(Debug)]
 pub struct SpatialTemporal {
-    embed_robot: nn::Linear,
-    embed_human: nn::Linear,
-    embed_poi: nn::Linear,
+    embed_robot: Dense,
+    embed_human: Dense,
+    embed_poi: Dense,
     frame_embedding: Tensor,
     spatial: Vec<Block>,
     temporal: Vec<Block>,
     s_from_t: MultiHead,
     t_from_s: MultiHead,
-    fuse: nn::Linear,
+    fuse: Dense,
     ln: nn::LayerNorm,
+    poi_tokens: PoiTokens,
 }
 
 impl SpatialTemporal {
     pub fn new(vs: &nn::Path, cfg: &PolicyConfig, robot_features: i64, history: i64) -> Self {
         let d = cfg.d_model;
         let g = 2f64.sqrt();
+        let pr = cfg.precision;
         Self {
-            embed_robot: linear(vs / "embed_robot", robot_features, d, g),
-            embed_human: linear(vs / "embed_human", HUMAN_WIDTH, d, g),
-            embed_poi: linear(vs / "embed_poi", POI_WIDTH, d, g),
+            embed_robot: Dense::new(vs / "embed_robot", robot_features, d, g, pr),
+            embed_human: Dense::new(vs / "embed_human", HUMAN_WIDTH, d, g, pr),
+            embed_poi: Dense::new(vs / "embed_poi", POI_WIDTH, d, g, pr),
             frame_embedding: vs.var("frame_embedding", &[history, d], nn::Init::Randn { mean: 0.0, stdev: 0.02 }),
-            spatial: (0..cfg.spatial_layers).map(|i| Block::new(&(vs / format!("spatial{i}")), d, cfg.heads, cfg.ffn)).collect(),
-            temporal: (0..cfg.temporal_layers).map(|i| Block::new(&(vs / format!("temporal{i}")), d, cfg.heads, cfg.ffn)).collect(),
-            s_from_t: MultiHead::new(&(vs / "s_from_t"), d, cfg.heads),
-            t_from_s: MultiHead::new(&(vs / "t_from_s"), d, cfg.heads),
-            fuse: linear(vs / "fuse", 2 * d, d, 1.0),
+            spatial: (0..cfg.spatial_layers).map(|i| Block::new(&(vs / format!("spatial{i}")), d, cfg.heads, cfg.ffn, pr)).collect(),
+            temporal: (0..cfg.temporal_layers).map(|i| Block::new(&(vs / format!("temporal{i}")), d, cfg.heads, cfg.ffn, pr)).collect(),
+            s_from_t: MultiHead::new(&(vs / "s_from_t"), d, cfg.heads, pr),
+            t_from_s: MultiHead::new(&(vs / "t_from_s"), d, cfg.heads, pr),
+            fuse: Dense::new(vs / "fuse", 2 * d, d, 1.0, pr),
             ln: nn::layer_norm(vs / "ln", vec![d], Default::default()),
+            poi_tokens: cfg.poi_tokens,
         }
     }
 
-    /// Tokens `[B, H, N, d]` and their validity `[B, H, N]`.
+    /// Robot and pedestrian tokens `[B, H, R + M, d]` (frame embedding
+    /// added) and their validity `[B, H, R + M]`.
+    fn moving_tokens(&self, batch: &ObsBatch, x: &Scaled) -> (Tensor, Tensor) {
+        let (h, d) = (x.robots.size()[1], self.frame_embedding.size()[1]);
+        let tokens = Tensor::cat(&[self.embed_robot.forward(&x.robots), self.embed_human.forward(&x.humans)], 2);
+        let valid = Tensor::cat(&[&batch.robot_mask, &batch.human_mask], 2);
+        (tokens + self.frame_embedding.view([1, h, 1, d]), valid)
+    }
+
+    /// POI tokens `[B, P, d]` with the current frame's embedding.
+    fn poi_tokens_now(&self, x: &Scaled) -> Tensor {
+        let (h, d) = (x.robots.size()[1], self.frame_embedding.size()[1]);
+        self.embed_poi.forward(&x.pois) + self.frame_embedding.select(0, h - 1).view([1, 1, d])
+    }
+
+    /// Every entity's tokens over the history `[B, H, N, d]` (POIs repeated,
+    /// each frame's embedding added) and their validity `[B, H, N]`.
     fn tokens(&self, batch: &ObsBatch, x: &Scaled) -> (Tensor, Tensor) {
         let size = x.robots.size();
         let (b, h) = (size[0], size[1]);
         let p = x.pois.size()[1];
-        // POIs are static and repeated over frames.
-        let pois = self.embed_poi.forward(&x.pois).unsqueeze(1).expand([b, h, p, -1], false);
-        let tokens = Tensor::cat(&[self.embed_robot.forward(&x.robots), self.embed_human.forward(&x.humans), pois], 2);
-        let d = tokens.size()[3];
-        let tokens = tokens + self.frame_embedding.view([1, h, 1, d]);
-        let valid = Tensor::cat(
-            &[batch.robot_mask.shallow_clone(), batch.human_mask.shallow_clone(), batch.poi_mask.unsqueeze(1).expand([b, h, p], false)],
-            2,
-        );
+        let d = self.frame_embedding.size()[1];
+        let (moving, moving_valid) = self.moving_tokens(batch, x);
+        let pois = self.embed_poi.forward(&x.pois).unsqueeze(1) + self.frame_embedding.view([1, h, 1, d]);
+        let tokens = Tensor::cat(&[moving, pois], 2);
+        let valid = Tensor::cat(&[moving_valid, batch.poi_mask.unsqueeze(1).expand([b, h, p], false)], 2);
         (tokens, valid)
     }
 
     /// The first spatial block's attention weights at the current frame:
-    /// `[B, heads, N, N]` (queries × keys) and the key validity `[B, N]`.
+    /// `[B, heads, N, N]` (queries × keys) and the key validity `[B, N]`
+    /// (the same under both POI-token modes).
     pub fn first_spatial_attention(&self, batch: &ObsBatch, x: &Scaled) -> Option<(Tensor, Tensor)> {
         let (tokens, valid) = self.tokens(batch, x);
         let h = tokens.size()[1];
@@ -172,37 +279,86 @@ impl SpatialTemporal {
         self.spatial.first().map(|blk| (blk.attention_weights(&now, &valid_now), valid_now))
     }
 
+    /// Temporal blocks over sequences `[B', L, d]` with validity `[B', L]`.
+    fn temporal(&self, mut xt: Tensor, vt: &Tensor) -> Tensor {
+        for blk in &self.temporal {
+            xt = blk.forward(&xt, vt);
+        }
+        xt
+    }
+
+    /// Cross-modal fusion: each sequence's current spatial feature queries
+    /// its temporal sequence and the current temporal feature its spatial
+    /// one. `xs`, `xt`: `[B', L, d]` (the current frame last), `vt`: `[B', L]` → `[B', d]`.
+    fn fuse(&self, xs: &Tensor, xt: &Tensor, vt: &Tensor) -> Tensor {
+        let l = xs.size()[1];
+        let s_now = xs.narrow(1, l - 1, 1);
+        let t_now = xt.narrow(1, l - 1, 1);
+        let s_t = self.s_from_t.forward(&s_now, xt, vt);
+        let t_s = self.t_from_s.forward(&t_now, xs, vt);
+        self.ln.forward(&self.fuse.forward(&Tensor::cat(&[s_t + s_now, t_s + t_now], -1))).squeeze_dim(1)
+    }
+
     /// # Shapes
     /// batch (masks, see [`ObsBatch`]) and its scaled features `x` → X_ST
     /// `[B, N, d]` with N = R + M + P, rows of entities invalid in the
     /// current frame zero.
     pub fn forward(&self, batch: &ObsBatch, x: &Scaled) -> Tensor {
+        match self.poi_tokens {
+            PoiTokens::History => self.forward_history(batch, x),
+            PoiTokens::Static => self.forward_static(batch, x),
+        }
+    }
+
+    /// Every entity through every frame (the paper as written).
+    fn forward_history(&self, batch: &ObsBatch, x: &Scaled) -> Tensor {
         let (tokens, valid) = self.tokens(batch, x);
         let size = tokens.size();
         let (b, h, n, d) = (size[0], size[1], size[2], size[3]);
-
         // Spatial: across entities, per frame.
         let mut xs = tokens.reshape([b * h, n, d]);
         let vs_ = valid.reshape([b * h, n]);
         for blk in &self.spatial {
             xs = blk.forward(&xs, &vs_);
         }
-        let xs = xs.view([b, h, n, d]);
         // Temporal: across frames, per entity.
-        let mut xt = tokens.permute([0, 2, 1, 3]).reshape([b * n, h, d]);
+        let seq = |t: &Tensor| t.view([b, h, n, d]).permute([0, 2, 1, 3]).reshape([b * n, h, d]);
         let vt = valid.permute([0, 2, 1]).reshape([b * n, h]);
-        for blk in &self.temporal {
-            xt = blk.forward(&xt, &vt);
+        let xt = self.temporal(seq(&tokens), &vt);
+        let fused = self.fuse(&seq(&xs), &xt, &vt).view([b, n, d]);
+        fused * valid.select(1, h - 1).unsqueeze(-1).to_kind(Kind::Float)
+    }
+
+    /// Robots and pedestrians through every frame; POIs as static tokens.
+    fn forward_static(&self, batch: &ObsBatch, x: &Scaled) -> Tensor {
+        let (moving, moving_valid) = self.moving_tokens(batch, x);
+        let size = moving.size();
+        let (b, h, m, d) = (size[0], size[1], size[2], size[3]);
+        let pois = self.poi_tokens_now(x);
+        let p = pois.size()[1];
+        let poi_valid = &batch.poi_mask;
+        // Spatial: moving entities per frame against that frame's entities
+        // and the POIs; POIs at the current frame only.
+        let mut xm = moving.reshape([b * h, m, d]);
+        let vm = moving_valid.reshape([b * h, m]);
+        let mut xp = pois.shallow_clone();
+        let keys_valid = Tensor::cat(&[vm.shallow_clone(), poi_valid.unsqueeze(1).expand([b, h, p], false).reshape([b * h, p])], 1);
+        let keys_valid_now = Tensor::cat(&[moving_valid.select(1, h - 1), poi_valid.shallow_clone()], 1);
+        for blk in &self.spatial {
+            let km = blk.keys_values(&xm);
+            let kp = blk.keys_values(&xp);
+            let next_m = blk.forward_with(&xm, &vm, &km.cat(&kp.repeat_frames(h)), &keys_valid);
+            xp = blk.forward_with(&xp, poi_valid, &km.frame(b, h, h - 1).cat(&kp), &keys_valid_now);
+            xm = next_m;
         }
-        // Cross-modal: the current spatial feature queries the entity's
-        // temporal sequence and the current temporal feature its spatial one.
-        let xs_seq = xs.permute([0, 2, 1, 3]).reshape([b * n, h, d]);
-        let s_now = xs_seq.narrow(1, h - 1, 1);
-        let t_now = xt.narrow(1, h - 1, 1);
-        let s_t = self.s_from_t.forward(&s_now, &xt, &vt);
-        let t_s = self.t_from_s.forward(&t_now, &xs_seq, &vt);
-        let fused = self.ln.forward(&self.fuse.forward(&Tensor::cat(&[s_t + s_now, t_s + t_now], -1))).view([b, n, d]);
-        let now_valid = valid.select(1, h - 1).unsqueeze(-1).to_kind(Kind::Float);
-        fused * now_valid
+        // Temporal and cross-modal: moving entities over H frames, POIs over one.
+        let seq = |t: &Tensor| t.view([b, h, m, d]).permute([0, 2, 1, 3]).reshape([b * m, h, d]);
+        let vt = moving_valid.permute([0, 2, 1]).reshape([b * m, h]);
+        let fused_m = self.fuse(&seq(&xm), &self.temporal(seq(&moving), &vt), &vt).view([b, m, d]);
+        let vp = poi_valid.reshape([b * p, 1]);
+        let xt_p = self.temporal(pois.reshape([b * p, 1, d]), &vp);
+        let fused_p = self.fuse(&xp.reshape([b * p, 1, d]), &xt_p, &vp).view([b, p, d]);
+        let valid_now = Tensor::cat(&[moving_valid.select(1, h - 1), poi_valid.shallow_clone()], 1);
+        Tensor::cat(&[fused_m, fused_p], 1) * valid_now.unsqueeze(-1).to_kind(Kind::Float)
     }
 }

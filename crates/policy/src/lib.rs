@@ -15,8 +15,12 @@ pub mod encoder;
 pub mod features;
 pub mod hypergraph;
 pub mod model;
+pub mod profile;
 
 pub use batch::ObsBatch;
-pub use config::{DiffusionConfig, HypergraphConfig, LearnedMethod, PolicyConfig, PolicyConfigError};
+pub use config::{
+    DiffusionConfig, DiffusionGradient, HypergraphConfig, LearnedMethod, PoiTokens, PolicyConfig, PolicyConfigError, Precision,
+};
 pub use features::InputScales;
-pub use model::{ActorCritic, ActorOutput, Diagnostics, critic_input_into, critic_input_len};
+pub use model::{ActorCritic, ActorOutput, Diagnostics, TrainOutput, critic_input_into, critic_input_len};
+pub use profile::Laps;

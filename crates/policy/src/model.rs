@@ -26,6 +26,7 @@ use crate::diffusion::Diffusion;
 use crate::encoder::{SpatialTemporal, linear};
 use crate::features::{self, HUMAN_WIDTH, InputScales, LOCAL_FEATURES, POI_WIDTH};
 use crate::hypergraph;
+use crate::profile::Laps;
 use hsam_sim::obs::ObsLayout;
 
 const ACTOR_GAIN: f64 = 0.01;
@@ -128,6 +129,15 @@ pub struct ActorOutput {
     pub diffusion_iterations: i64,
 }
 
+/// Output of [`ActorCritic::actor_split`]: `local_mean` `[n_local, 2]`,
+/// `local_log_std` `[2]`, `macro_logits` `[B − n_local, P]` (none without macro rows).
+#[derive(Debug)]
+pub struct TrainOutput {
+    pub local_mean: Tensor,
+    pub local_log_std: Tensor,
+    pub macro_logits: Option<Tensor>,
+}
+
 /// The networks of one learned method.
 #[derive(Debug)]
 pub struct ActorCritic {
@@ -199,16 +209,18 @@ impl ActorCritic {
         &self.layout
     }
 
-    fn features(&self, batch: &ObsBatch, x: &features::Scaled) -> Features {
+    fn features(&self, batch: &ObsBatch, x: &features::Scaled, laps: &mut Laps) -> Features {
         let r = self.layout.robot_capacity as i64;
         let m = self.layout.human_capacity as i64;
         let p = self.layout.poi_capacity as i64;
         match &self.encoder {
             Encoder::Hyper { st, diffusion, g_norm, k, scale } => {
                 let x_st = st.forward(batch, x);
+                laps.lap("encoder");
                 let (pos, valid) = batch.current_positions();
                 let hg = hypergraph::build(&pos, &valid, *k, *scale);
                 let out = diffusion.forward(&hg, &x_st);
+                laps.lap("diffusion");
                 // G* carries the diffused context, LayerNorm'd onto X_ST's scale; X_ST keeps
                 // each vertex's own features. Their mean keeps the heads' inputs at unit variance.
                 let both = if self.ablate_hypergraph {
@@ -219,7 +231,9 @@ impl ActorCritic {
                 Features { ego: both.select(1, 0), pois: both.narrow(1, r + m, p), iterations: out.iterations }
             }
             Encoder::Mlp { mlp, poi_proj } => {
-                Features { ego: mlp.forward(&mlp_input(batch, x)).tanh(), pois: poi_proj.forward(&x.pois), iterations: 0 }
+                let f = Features { ego: mlp.forward(&mlp_input(batch, x)).tanh(), pois: poi_proj.forward(&x.pois), iterations: 0 };
+                laps.lap("encoder");
+                f
             }
         }
     }
@@ -229,12 +243,15 @@ impl ActorCritic {
     /// the scaled batch they came from, and the diffusion iterations.
     fn head_inputs(&self, batch: &ObsBatch) -> (Tensor, Tensor, features::Scaled, i64) {
         let x = features::scale(batch, &self.scales);
-        let f = self.features(batch, &x);
-        let p = self.layout.poi_capacity as i64;
-        let ego_rep = f.ego.unsqueeze(1).expand([-1, p, -1], false);
-        let macro_in = Tensor::cat(&[ego_rep, f.pois], -1);
-        let local_in = Tensor::cat(&[&f.ego, &x.local], -1);
+        let f = self.features(batch, &x, &mut Laps::default());
+        let (macro_in, local_in) = Self::join(&f.ego, &f.pois, &x.local);
         (macro_in, local_in, x, f.iterations)
+    }
+
+    /// `[B, P, 2d]` (ego ; POI) and `[B, d + LOCAL_FEATURES]` (ego ; local).
+    fn join(ego: &Tensor, pois: &Tensor, local: &Tensor) -> (Tensor, Tensor) {
+        let ego_rep = ego.unsqueeze(1).expand([-1, pois.size()[1], -1], false);
+        (Tensor::cat(&[ego_rep, pois.shallow_clone()], -1), Tensor::cat(&[ego, local], -1))
     }
 
     /// The critics' shared input: the critic input scaled, then LayerNorm'd.
@@ -242,13 +259,42 @@ impl ActorCritic {
         self.critic_norm.forward(&(state * &self.critic_scale))
     }
 
+    fn macro_logits(&self, macro_in: &Tensor, action_mask: &Tensor) -> Tensor {
+        self.macro_head.forward(macro_in).squeeze_dim(-1).masked_fill(&action_mask.logical_not(), MASKED_LOGIT)
+    }
+
+    fn local_mean(&self, local_in: &Tensor) -> Tensor {
+        self.local_head.forward(local_in).tanh() * self.scales.speed
+    }
+
     /// The actor for a batch of robot observations.
     pub fn actor(&self, batch: &ObsBatch) -> ActorOutput {
         let (macro_in, local_in, _, iterations) = self.head_inputs(batch);
-        let logits = self.macro_head.forward(&macro_in).squeeze_dim(-1);
-        let macro_logits = logits.masked_fill(&batch.action_mask.logical_not(), MASKED_LOGIT);
-        let local_mean = self.local_head.forward(&local_in).tanh() * self.scales.speed;
-        ActorOutput { macro_logits, local_mean, local_log_std: self.actor_log_std(), diffusion_iterations: iterations }
+        ActorOutput {
+            macro_logits: self.macro_logits(&macro_in, &batch.action_mask),
+            local_mean: self.local_mean(&local_in),
+            local_log_std: self.actor_log_std(),
+            diffusion_iterations: iterations,
+        }
+    }
+
+    /// The actor for a PPO minibatch: rows `[0, n_local)` of `batch` are
+    /// local-action samples, the rest macro-action samples. One encoder pass
+    /// over all rows; each head runs on its own rows only.
+    pub fn actor_split(&self, batch: &ObsBatch, n_local: i64, laps: &mut Laps) -> TrainOutput {
+        let x = features::scale(batch, &self.scales);
+        laps.lap("batch building");
+        let f = self.features(batch, &x, laps);
+        let n_macro = batch.len() - n_local;
+        let (_, local_in) = Self::join(&f.ego.narrow(0, 0, n_local), &f.pois.narrow(0, 0, n_local), &x.local.narrow(0, 0, n_local));
+        let local_mean = self.local_mean(&local_in);
+        let macro_logits = (n_macro > 0).then(|| {
+            let (macro_in, _) =
+                Self::join(&f.ego.narrow(0, n_local, n_macro), &f.pois.narrow(0, n_local, n_macro), &x.local.narrow(0, n_local, n_macro));
+            self.macro_logits(&macro_in, &batch.action_mask.narrow(0, n_local, n_macro))
+        });
+        laps.lap("heads");
+        TrainOutput { local_mean, local_log_std: self.actor_log_std(), macro_logits }
     }
 
     /// Saturation and attention entropy on `batch` and its critic inputs
@@ -292,6 +338,16 @@ impl ActorCritic {
     pub fn values(&self, state: &Tensor) -> (Tensor, Tensor) {
         let x = self.critic_features(state);
         (self.macro_critic.forward(&x).squeeze_dim(-1), self.local_critic.forward(&x).squeeze_dim(-1))
+    }
+
+    /// The macro critic alone (see [`ActorCritic::values`]).
+    pub fn macro_value(&self, state: &Tensor) -> Tensor {
+        self.macro_critic.forward(&self.critic_features(state)).squeeze_dim(-1)
+    }
+
+    /// The local critic alone (see [`ActorCritic::values`]).
+    pub fn local_value(&self, state: &Tensor) -> Tensor {
+        self.local_critic.forward(&self.critic_features(state)).squeeze_dim(-1)
     }
 }
 
@@ -370,6 +426,7 @@ pub fn gaussian_log_prob_entropy(mean: &Tensor, log_std: &Tensor, actions: &Tens
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::PoiTokens;
     use hsam_sim::obs::{self, HUMAN_FEATURES, Observation, POI_FEATURES};
     use hsam_sim::{Action, Env, SimConfig};
     use tch::{Device, nn::VarStore};
@@ -462,16 +519,61 @@ mod tests {
                 }
             }
         }
-        for method in [LearnedMethod::HyperSamarl, LearnedMethod::RtaSamarl] {
-            let (_vs, m) = net(method, &layout);
+        for (method, poi_tokens) in [
+            (LearnedMethod::HyperSamarl, PoiTokens::Static),
+            (LearnedMethod::HyperSamarl, PoiTokens::History),
+            (LearnedMethod::RtaSamarl, PoiTokens::Static),
+        ] {
+            tch::manual_seed(0);
+            let vs = VarStore::new(Device::Cpu);
+            let policy = PolicyConfig { poi_tokens, ..PolicyConfig::default() };
+            let m = ActorCritic::new(&vs.root(), method, &policy, &layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
             let a = m.actor(&ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &layout, Device::Cpu));
             let b = m.actor(&ObsBatch::new(&noisy.iter().collect::<Vec<_>>(), &layout, Device::Cpu));
             let dl = (&a.local_mean - &b.local_mean).abs().max().double_value(&[]);
             let legal = obs[0].action_mask.iter().map(|&x| i64::from(x)).collect::<Vec<_>>();
             let idx = Tensor::from_slice(&legal).nonzero().squeeze_dim(-1);
             let dm = (a.macro_logits.index_select(1, &idx) - b.macro_logits.index_select(1, &idx)).abs().max().double_value(&[]);
-            assert!(dl < 1e-5 && dm < 1e-5, "{method:?}: {dl} {dm}");
+            assert!(dl < 1e-5 && dm < 1e-5, "{method:?} {poi_tokens:?}: {dl} {dm}");
         }
+    }
+
+    /// Fast equals plain: with a one-frame history, static POI tokens are
+    /// the paper's encoder exactly; with more frames they differ, and both
+    /// ignore padded slots (see `padded_entities_change_nothing`).
+    #[test]
+    fn static_poi_tokens_equal_the_paper_encoder_on_one_frame() {
+        // Both computations with the same weights (copied: tests share libtorch's global generator).
+        let outputs = |history: usize| {
+            let mut cfg = config(3, 4, 5, 6);
+            cfg.observation.history = history;
+            let layout = ObsLayout::new(&cfg);
+            let obs = observations(&cfg, 3);
+            let batch = ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &layout, Device::Cpu);
+            let build = |poi_tokens| {
+                let vs = VarStore::new(Device::Cpu);
+                let policy = PolicyConfig { poi_tokens, ..PolicyConfig::default() };
+                let m = ActorCritic::new(
+                    &vs.root(),
+                    LearnedMethod::HyperSamarl,
+                    &policy,
+                    &layout,
+                    InputScales { near: 10.0, far: 25.0, speed: 1.0 },
+                );
+                (vs, m)
+            };
+            let (vs_static, fast) = build(PoiTokens::Static);
+            let (mut vs_history, plain) = build(PoiTokens::History);
+            vs_history.copy(&vs_static).unwrap();
+            let legal = batch.action_mask.to_kind(Kind::Float);
+            let (a, b) = (fast.actor(&batch), plain.actor(&batch));
+            let diff = |x: &Tensor, y: &Tensor| (x - y).abs().max().double_value(&[]);
+            (diff(&a.local_mean, &b.local_mean), diff(&(a.macro_logits * &legal), &(b.macro_logits * &legal)))
+        };
+        let (dl, dm) = outputs(1);
+        assert!(dl < 1e-6 && dm < 1e-5, "{dl} {dm}");
+        let (dl, dm) = outputs(3);
+        assert!(dl + dm > 1e-7, "with history the two computations should differ");
     }
 
     /// At initialisation, on real observations of a paper config (3 robots,

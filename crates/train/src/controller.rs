@@ -2,6 +2,7 @@
 //! renderer and the benchmarks drive it like any classical method.
 
 use hsam_baselines::Allocator;
+use hsam_eval::BatchController;
 use hsam_policy::{ActorCritic, ObsBatch};
 use hsam_sim::obs::{self, Observation};
 use hsam_sim::{Action, Controller, ControllerError, DVec2, Env};
@@ -44,24 +45,31 @@ pub fn normal(rng: &mut ChaCha8Rng) -> f32 {
     rng.sample(StandardNormal)
 }
 
-pub struct LearnedController<'a> {
-    net: &'a ActorCritic,
-    mode: ActionMode,
-    device: Device,
+/// One episode's state inside a [`LearnedController`].
+struct Episode {
     obs: Vec<Observation>,
     rta: Option<Allocator>,
     rng: ChaCha8Rng,
 }
 
+/// A trained policy as a controller: for one episode ([`Controller`]) or
+/// for several in lockstep with one batched inference call per step
+/// ([`BatchController`], `hsam_eval::evaluate_lockstep`).
+pub struct LearnedController<'a> {
+    net: &'a ActorCritic,
+    mode: ActionMode,
+    device: Device,
+    slots: Vec<Option<Episode>>,
+}
+
 impl<'a> LearnedController<'a> {
     pub fn new(net: &'a ActorCritic, mode: ActionMode, device: Device) -> Self {
-        let rta = (!net.method.learns_allocation()).then(Allocator::rta);
-        Self { net, mode, device, obs: Vec::new(), rta, rng: ChaCha8Rng::seed_from_u64(0) }
+        Self { net, mode, device, slots: Vec::new() }
     }
 }
 
-impl Controller for LearnedController<'_> {
-    fn reset(&mut self, env: &Env, seed: u64) -> Result<(), ControllerError> {
+impl BatchController for LearnedController<'_> {
+    fn reset(&mut self, slot: usize, env: &Env, seed: u64) -> Result<(), ControllerError> {
         let layout = *self.net.layout();
         let cfg = env.config();
         let (r, h, p) = cfg.capacities();
@@ -72,49 +80,72 @@ impl Controller for LearnedController<'_> {
             )
             .into());
         }
-        self.obs = vec![Observation::new(&layout); env.robots().len()];
-        self.rng = ChaCha8Rng::seed_from_u64(seed);
-        self.rng.set_stream(hsam_baselines::alloc::STREAM_CONTROLLER);
-        if let Some(a) = &mut self.rta {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(hsam_baselines::alloc::STREAM_CONTROLLER);
+        let mut rta = (!self.net.method.learns_allocation()).then(Allocator::rta);
+        if let Some(a) = &mut rta {
             a.reset(env, seed);
         }
+        if self.slots.len() <= slot {
+            self.slots.resize_with(slot + 1, || None);
+        }
+        self.slots[slot] = Some(Episode { obs: vec![Observation::new(&layout); env.robots().len()], rta, rng });
         Ok(())
     }
 
-    fn act(&mut self, env: &Env, action: &mut Action) -> Result<(), ControllerError> {
+    fn act(&mut self, live: &[(usize, &Env)], actions: &mut [Action]) -> Result<(), ControllerError> {
         let layout = *self.net.layout();
-        for (i, o) in self.obs.iter_mut().enumerate() {
-            obs::observe_into(env, &layout, i, o);
+        for &(slot, env) in live {
+            let ep = self.slots.get_mut(slot).and_then(Option::as_mut).ok_or_else(|| format!("slot {slot} acts before its reset"))?;
+            for (i, o) in ep.obs.iter_mut().enumerate() {
+                obs::observe_into(env, &layout, i, o);
+            }
         }
-        let batch = ObsBatch::new(&self.obs.iter().collect::<Vec<_>>(), &layout, self.device);
+        let rows: Vec<&Observation> = live.iter().filter_map(|&(slot, _)| self.slots[slot].as_ref()).flat_map(|ep| &ep.obs).collect();
+        let batch = ObsBatch::new(&rows, &layout, self.device);
         let out = tch::no_grad(|| self.net.actor(&batch));
         let p = layout.poi_capacity;
         let logits: Vec<f32> = out.macro_logits.to_device(Device::Cpu).to_kind(Kind::Float).view([-1]).try_into()?;
         let mean: Vec<f32> = out.local_mean.to_device(Device::Cpu).to_kind(Kind::Float).view([-1]).try_into()?;
         let log_std: Vec<f32> = out.local_log_std.to_device(Device::Cpu).to_kind(Kind::Float).try_into()?;
-        match &mut self.rta {
-            Some(a) => a.assign(env, &mut action.targets),
-            None => {
-                for i in env.needs_decision().collect::<Vec<_>>() {
-                    let row = &logits[i * p..(i + 1) * p];
-                    action.targets[i] = Some(match self.mode {
-                        ActionMode::Deterministic => argmax(row),
-                        ActionMode::Stochastic => sample_categorical(row, &mut self.rng),
-                    });
+        let mut first = 0;
+        for (&(slot, env), action) in live.iter().zip(actions.iter_mut()) {
+            let Some(ep) = self.slots[slot].as_mut() else { continue };
+            match &mut ep.rta {
+                Some(a) => a.assign(env, &mut action.targets),
+                None => {
+                    for i in env.needs_decision().collect::<Vec<_>>() {
+                        let row = &logits[(first + i) * p..(first + i + 1) * p];
+                        action.targets[i] = Some(match self.mode {
+                            ActionMode::Deterministic => argmax(row),
+                            ActionMode::Stochastic => sample_categorical(row, &mut ep.rng),
+                        });
+                    }
                 }
             }
-        }
-        for (i, v) in action.velocities.iter_mut().enumerate() {
-            let (mx, my) = (mean[2 * i], mean[2 * i + 1]);
-            *v = match self.mode {
-                ActionMode::Deterministic => DVec2::new(f64::from(mx), f64::from(my)),
-                ActionMode::Stochastic => DVec2::new(
-                    f64::from(mx + log_std[0].exp() * normal(&mut self.rng)),
-                    f64::from(my + log_std[1].exp() * normal(&mut self.rng)),
-                ),
-            };
+            for (i, v) in action.velocities.iter_mut().enumerate() {
+                let (mx, my) = (mean[2 * (first + i)], mean[2 * (first + i) + 1]);
+                *v = match self.mode {
+                    ActionMode::Deterministic => DVec2::new(f64::from(mx), f64::from(my)),
+                    ActionMode::Stochastic => DVec2::new(
+                        f64::from(mx + log_std[0].exp() * normal(&mut ep.rng)),
+                        f64::from(my + log_std[1].exp() * normal(&mut ep.rng)),
+                    ),
+                };
+            }
+            first += ep.obs.len();
         }
         Ok(())
+    }
+}
+
+impl Controller for LearnedController<'_> {
+    fn reset(&mut self, env: &Env, seed: u64) -> Result<(), ControllerError> {
+        BatchController::reset(self, 0, env, seed)
+    }
+
+    fn act(&mut self, env: &Env, action: &mut Action) -> Result<(), ControllerError> {
+        BatchController::act(self, &[(0, env)], std::slice::from_mut(action))
     }
 }
 

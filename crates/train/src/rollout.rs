@@ -179,9 +179,11 @@ impl Trainer {
         let n = self.sim.robots.count;
         let p = self.layout.poi_capacity;
         let mut episodes_done = 0;
+        self.laps.start();
         for _step in 0..self.train.num_steps {
             let (observations, critics) = self.observe_all();
             let batch = ObsBatch::new(&observations.iter().collect::<Vec<_>>(), &self.layout, self.device);
+            self.laps.lap("rollout: observations");
             let out = tch::no_grad(|| self.net.actor(&batch));
             let logits = Self::to_vec(&out.macro_logits)?;
             let mean = Self::to_vec(&out.local_mean)?;
@@ -194,6 +196,7 @@ impl Trainer {
                 });
             }
             let std = [log_std[0].exp(), log_std[1].exp()];
+            self.laps.lap("rollout: inference");
 
             let mut observations = observations.into_iter();
             let mut critics = critics.into_iter();
@@ -291,6 +294,7 @@ impl Trainer {
                 slot.rta = fresh.rta;
                 slot.episode_return = 0.0;
             }
+            self.laps.lap("rollout: env steps");
         }
         self.episodes += episodes_done;
         Ok(episodes_done)

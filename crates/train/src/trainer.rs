@@ -22,7 +22,7 @@ use std::collections::VecDeque;
 use std::time::Instant;
 
 use hsam_eval::{Split, scenario_seed};
-use hsam_policy::{ActorCritic, InputScales, LearnedMethod, PolicyConfig};
+use hsam_policy::{ActorCritic, InputScales, Laps, LearnedMethod, PolicyConfig};
 use hsam_sim::obs::ObsLayout;
 use hsam_sim::{SimConfig, SimError, StepOutcome};
 use rand::SeedableRng;
@@ -160,6 +160,8 @@ pub struct Trainer {
     pub episodes: u64,
     pub(crate) next_scenario: u64,
     pub(crate) recent_returns: VecDeque<f64>,
+    /// Stage timings (`hsam bench train --profile`); off unless enabled.
+    pub laps: Laps,
 }
 
 impl Trainer {
@@ -202,6 +204,7 @@ impl Trainer {
             next_scenario: 0,
             recent_returns: VecDeque::new(),
             imitation: None,
+            laps: Laps::default(),
         };
         t.reset_envs()?;
         Ok(t)

@@ -5,8 +5,8 @@
 //! value loss, both levels, one Adam step per minibatch with global-norm
 //! clipping.
 
-use hsam_policy::ObsBatch;
 use hsam_policy::model::{categorical_log_prob_entropy, gaussian_log_prob_entropy};
+use hsam_policy::{Laps, ObsBatch};
 use rand::seq::SliceRandom;
 use tch::{Kind, Tensor};
 
@@ -91,6 +91,7 @@ impl Trainer {
             (LevelStats::default(), LevelStats::default(), 0usize, 0usize);
         let mut local_idx: Vec<usize> = (0..local.len()).collect();
         let mut macro_idx: Vec<usize> = (0..macros.len()).collect();
+        let mut laps = std::mem::take(&mut self.laps);
         for _epoch in 0..self.train.update_epochs {
             local_idx.shuffle(&mut self.rng);
             macro_idx.shuffle(&mut self.rng);
@@ -100,14 +101,18 @@ impl Trainer {
                 if li.is_empty() {
                     continue;
                 }
-                let (loss, ls, ms) = self.minibatch_loss(local, li, local_adv, local_target, macros, mi, macro_adv, macro_target)?;
+                laps.start();
+                let (loss, ls, ms) =
+                    self.minibatch_loss(local, li, local_adv, local_target, macros, mi, macro_adv, macro_target, &mut laps)?;
                 let value = loss.double_value(&[]);
                 if !value.is_finite() {
                     return Err(TrainError::NonFinite { iteration: self.iteration, what: format!("total loss {value}") });
                 }
                 self.opt.zero_grad();
                 loss.backward();
+                laps.lap("backward");
                 self.opt.step(self.train.max_grad_norm);
+                laps.lap("optimizer");
                 local_stats.add(&ls);
                 updates += 1;
                 if let Some(ms) = ms {
@@ -116,6 +121,7 @@ impl Trainer {
                 }
             }
         }
+        self.laps = laps;
         Ok((
             LevelStats { explained_variance: *ev_local, ..local_stats.scaled(1.0 / updates.max(1) as f64) },
             LevelStats { explained_variance: *ev_macro, ..macro_stats.scaled(1.0 / macro_updates.max(1) as f64) },
@@ -133,20 +139,24 @@ impl Trainer {
         mi: &[usize],
         macro_adv: &[f32],
         macro_target: &[f32],
+        laps: &mut Laps,
     ) -> Result<(Tensor, LevelStats, Option<LevelStats>), TrainError> {
         let t = &self.train;
         let dev = self.device;
         let floats = |v: Vec<f32>| Tensor::from_slice(&v).to_device(dev);
 
+        // One encoder pass: the local samples, then the macro samples.
+        let obs: Vec<_> = li.iter().map(|&i| &local[i].obs).chain(mi.iter().map(|&i| &macros[i].obs)).collect();
+        let batch = ObsBatch::new(&obs, &self.layout, dev);
+        let out = self.net.actor_split(&batch, li.len() as i64, laps);
+
         // Local level.
-        let batch = ObsBatch::new(&li.iter().map(|&i| &local[i].obs).collect::<Vec<_>>(), &self.layout, dev);
-        let out = self.net.actor(&batch);
         let actions = Tensor::from_slice(&li.iter().flat_map(|&i| local[i].action).collect::<Vec<f32>>()).view([-1, 2]).to_device(dev);
         let (new_lp, entropy) = gaussian_log_prob_entropy(&out.local_mean, &out.local_log_std, &actions);
         let old_lp = floats(li.iter().map(|&i| local[i].logprob).collect());
         let adv = floats(li.iter().map(|&i| local_adv[i]).collect());
         let (pg_local, kl, cf) = policy_loss(&new_lp, &old_lp, &adv, t.clip_coef);
-        let (_, v_local) = self.net.values(&self.critic_batch(li.iter().map(|&i| &local[i].critic)));
+        let v_local = self.net.local_value(&self.critic_batch(li.iter().map(|&i| &local[i].critic)));
         let old_v = floats(li.iter().map(|&i| local[i].value).collect());
         let target = floats(li.iter().map(|&i| local_target[i]).collect());
         let vl_local = value_loss(&v_local, &old_v, &target, t.value_clip, t.huber_delta);
@@ -156,15 +166,13 @@ impl Trainer {
         let mut macro_stats = None;
 
         // Macro level (semi-MDP transitions), when allocation is learned.
-        if !mi.is_empty() {
-            let batch = ObsBatch::new(&mi.iter().map(|&i| &macros[i].obs).collect::<Vec<_>>(), &self.layout, dev);
-            let out = self.net.actor(&batch);
+        if let Some(logits) = &out.macro_logits {
             let actions = Tensor::from_slice(&mi.iter().map(|&i| macros[i].action).collect::<Vec<i64>>()).to_device(dev);
-            let (new_lp, entropy) = categorical_log_prob_entropy(&out.macro_logits, &actions);
+            let (new_lp, entropy) = categorical_log_prob_entropy(logits, &actions);
             let old_lp = floats(mi.iter().map(|&i| macros[i].logprob).collect());
             let adv = floats(mi.iter().map(|&i| macro_adv[i]).collect());
             let (pg_macro, kl, cf) = policy_loss(&new_lp, &old_lp, &adv, t.clip_coef);
-            let (v_macro, _) = self.net.values(&self.critic_batch(mi.iter().map(|&i| &macros[i].critic)));
+            let v_macro = self.net.macro_value(&self.critic_batch(mi.iter().map(|&i| &macros[i].critic)));
             let old_v = floats(mi.iter().map(|&i| macros[i].value).collect());
             let target = floats(mi.iter().map(|&i| macro_target[i]).collect());
             let vl_macro = value_loss(&v_macro, &old_v, &target, t.value_clip, t.huber_delta);
@@ -172,6 +180,7 @@ impl Trainer {
             loss = loss + &pg_macro - &ent_macro * t.ent_coef + &vl_macro * t.vf_coef;
             macro_stats = Some(LevelStats::of_losses(&pg_macro, &vl_macro, &ent_macro, kl, cf));
         }
+        laps.lap("critics and losses");
         Ok((loss, local_stats, macro_stats))
     }
 }
