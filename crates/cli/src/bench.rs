@@ -149,20 +149,30 @@ pub struct TrainBenchArgs {
     /// Methods to time (repeatable); default: all three.
     #[arg(long = "method")]
     methods: Vec<hsam_policy::LearnedMethod>,
+    /// Device to time on (repeatable); default: the CPU, and CUDA when libtorch sees a GPU.
+    #[arg(long = "device", value_enum)]
+    devices: Vec<crate::train_cmd::DeviceArg>,
     /// Also break every timed iteration into its stages (a table per method and variant).
     #[arg(long)]
     profile: bool,
+    /// Time each change alone: paper-literal, + static POI tokens, + one-step gradient, default.
+    #[arg(long)]
+    ladder: bool,
     /// One JSON object per method, variant and device.
     #[arg(long)]
     json: bool,
 }
 
-/// The two computations of the same networks that the bench puts side by side.
+/// Computations of the same networks that the bench puts side by side.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Variant {
-    /// POI tokens with history, gradients through every diffusion iteration, fp32.
+    /// POI tokens with history, gradients through every diffusion iteration, padded slots, fp32.
     PaperLiteral,
-    /// The config's `[policy]` as given (static POIs, one-step gradient by default).
+    /// Paper-literal but static POI tokens (`--ladder`).
+    StaticPois,
+    /// Static POI tokens and the one-step diffusion gradient, padded slots (`--ladder`).
+    OneStepGradient,
+    /// The config's `[policy]` as given (static POIs, one-step gradient, packed slots by default).
     Default,
 }
 
@@ -170,7 +180,23 @@ impl Variant {
     fn name(self) -> &'static str {
         match self {
             Variant::PaperLiteral => "paper-literal",
+            Variant::StaticPois => "+static-pois",
+            Variant::OneStepGradient => "+one-step-gradient",
             Variant::Default => "default",
+        }
+    }
+
+    fn policy(self, config: &hsam_policy::PolicyConfig) -> hsam_policy::PolicyConfig {
+        let literal = config.paper_literal();
+        match self {
+            Variant::PaperLiteral => literal,
+            Variant::StaticPois => hsam_policy::PolicyConfig { poi_tokens: hsam_policy::PoiTokens::Static, ..literal },
+            Variant::OneStepGradient => {
+                let diffusion =
+                    hsam_policy::DiffusionConfig { gradient: hsam_policy::DiffusionGradient::OneStep, ..literal.diffusion.clone() };
+                hsam_policy::PolicyConfig { poi_tokens: hsam_policy::PoiTokens::Static, diffusion, ..literal }
+            }
+            Variant::Default => config.clone(),
         }
     }
 }
@@ -205,10 +231,15 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
         None => Experiment::parse(crate::files::SHIPPED[0].1, crate::files::SHIPPED[0].0)?,
     };
     exp.train.threads = a.threads;
-    let mut devices = vec![tch::Device::Cpu];
-    if crate::train_cmd::load_libtorch_cuda().is_ok() && tch::Cuda::is_available() {
-        devices.push(tch::Device::Cuda(0));
-    }
+    let devices = if a.devices.is_empty() {
+        let mut d = vec![tch::Device::Cpu];
+        if crate::train_cmd::load_libtorch_cuda().is_ok() && tch::Cuda::is_available() {
+            d.push(tch::Device::Cuda(0));
+        }
+        d
+    } else {
+        a.devices.iter().map(|d| d.device()).collect::<Result<Vec<_>>>()?
+    };
     let methods = if a.methods.is_empty() { hsam_policy::LearnedMethod::ALL.to_vec() } else { a.methods.clone() };
     if !a.json {
         println!(
@@ -219,11 +250,13 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
     let mut profiles = Vec::new();
     for &device in &devices {
         for &method in &methods {
-            for variant in [Variant::PaperLiteral, Variant::Default] {
-                let policy = match variant {
-                    Variant::PaperLiteral => exp.policy.paper_literal(),
-                    Variant::Default => exp.policy.clone(),
-                };
+            let variants: &[Variant] = if a.ladder {
+                &[Variant::PaperLiteral, Variant::StaticPois, Variant::OneStepGradient, Variant::Default]
+            } else {
+                &[Variant::PaperLiteral, Variant::Default]
+            };
+            for &variant in variants {
+                let policy = variant.policy(&exp.policy);
                 let r = time_training(&exp, policy, method, variant, device, &a)?;
                 if a.json {
                     println!("{}", serde_json::to_string(&r)?);
@@ -269,7 +302,7 @@ fn time_training(
     let mut t = hsam_train::Trainer::new(exp.sim.clone(), policy, exp.train.clone(), method, 0, device)?;
     t.iterate()?;
     if a.profile {
-        t.laps = hsam_policy::Laps::enabled();
+        t.laps = hsam_policy::Laps::enabled(device);
     }
     let (mut steps, mut roll, mut upd, mut other) = (0.0, 0.0, 0.0, 0.0);
     for _ in 0..a.iterations {

@@ -286,3 +286,45 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     let again: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("learn.json")).unwrap()).unwrap();
     assert_eq!(again["pooled"], json["pooled"]);
 }
+
+/// `hsam bench train` on a tiny config: one JSON record per method and
+/// variant with the documented fields, and the profile's stages.
+#[test]
+fn smoke_bench_train_variants_and_profile() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("tiny-train.toml");
+    std::fs::write(&cfg, format!("{GOOD}{SMALL_TRAIN}")).unwrap();
+    let c = cfg.to_str().unwrap();
+    let o = hsam(&[
+        "bench",
+        "train",
+        "--config",
+        c,
+        "--method",
+        "hyper-samarl",
+        "--iterations",
+        "1",
+        "--threads",
+        "1",
+        "--device",
+        "cpu",
+        "--ladder",
+        "--profile",
+        "--json",
+    ]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let rows: Vec<serde_json::Value> = stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let variants: Vec<&str> = rows.iter().map(|r| r["variant"].as_str().unwrap()).collect();
+    assert_eq!(variants, ["paper-literal", "+static-pois", "+one-step-gradient", "default"]);
+    for r in &rows {
+        assert_eq!((r["method"].as_str(), r["device"].as_str()), (Some("hyper-samarl"), Some("cpu")));
+        for k in ["env_steps_per_s", "update_ms", "rollout_ms", "infer_ms"] {
+            assert!(r[k].as_f64().unwrap() > 0.0, "{k}: {r}");
+        }
+        let stages: Vec<&str> = r["profile"].as_array().unwrap().iter().map(|s| s[0].as_str().unwrap()).collect();
+        for s in ["encoder", "diffusion", "backward", "optimizer", "validation (amortised)"] {
+            assert!(stages.contains(&s), "{s} missing from {stages:?}");
+        }
+    }
+}

@@ -183,11 +183,11 @@ pub fn evaluate_lockstep(
         for (running, action) in slots.iter_mut().filter(|r| r.is_some()).zip(&actions) {
             let Some(r) = running else { continue };
             advance(&mut r.env, action, &mut step, &mut r.fold, r.seed)?;
-            if r.env.is_done() {
-                if let Some(r) = running.take() {
-                    results[r.index] = Some(r.fold.finish(&r.env, r.seed));
-                    tick();
-                }
+            if r.env.is_done()
+                && let Some(r) = running.take()
+            {
+                results[r.index] = Some(r.fold.finish(&r.env, r.seed));
+                tick();
             }
         }
     }

@@ -87,6 +87,9 @@ pub struct PolicyConfig {
     /// Precision of the encoder's dense layers (default `fp32`).
     #[serde(default)]
     pub precision: Precision,
+    /// Entity slots of a training minibatch (default `packed`; `padded` is the paper as written).
+    #[serde(default)]
+    pub entity_slots: EntitySlots,
     #[serde(default)]
     pub hypergraph: HypergraphConfig,
     #[serde(default)]
@@ -110,16 +113,30 @@ pub enum PoiTokens {
     History,
 }
 
-/// Precision of the encoder's dense layers (embeddings, attention
-/// projections, feed-forward, fusion).
+/// How the transformer's PPO minibatches hold robots and pedestrians.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EntitySlots {
+    /// Rows grouped by how many robots and pedestrians they see; within a
+    /// group the present ones are moved to the front and unused slots cut
+    /// (`ObsBatch::packed`). The same values for every present entity.
+    #[default]
+    Packed,
+    /// Every row with every capacity slot, masked where absent.
+    Padded,
+}
+
+/// Precision of the spatial-temporal encoder's dense layers (embeddings,
+/// attention projections, feed-forward, fusion).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Precision {
     #[default]
     Fp32,
-    /// Inputs and weights cast to bfloat16 for the matrix product (fp32
-    /// accumulation in oneDNN, output back in fp32; weights, attention
-    /// softmax, LayerNorms, diffusion, heads, critics and Adam stay fp32).
+    /// Each dense layer's input and weights cast to bfloat16 for the product
+    /// (fp32 accumulation, AMX where the CPU has it), the output back to
+    /// fp32; weights, attention, LayerNorms, diffusion, heads, critics,
+    /// losses and Adam stay fp32.
     Bf16,
 }
 
@@ -239,6 +256,7 @@ impl Default for PolicyConfig {
             log_std_max: d_log_std_max(),
             poi_tokens: PoiTokens::default(),
             precision: Precision::default(),
+            entity_slots: EntitySlots::default(),
             hypergraph: HypergraphConfig::default(),
             diffusion: DiffusionConfig::default(),
         }
@@ -256,11 +274,13 @@ pub struct PolicyConfigError {
 
 impl PolicyConfig {
     /// The same networks computed exactly as the paper writes them: POI
-    /// tokens with history, gradients through every diffusion iteration, fp32.
+    /// tokens with history, gradients through every diffusion iteration,
+    /// fp32, padded entity slots.
     pub fn paper_literal(&self) -> Self {
         Self {
             poi_tokens: PoiTokens::History,
             precision: Precision::Fp32,
+            entity_slots: EntitySlots::Padded,
             diffusion: DiffusionConfig { gradient: DiffusionGradient::Unrolled, ..self.diffusion.clone() },
             ..self.clone()
         }

@@ -72,48 +72,50 @@ impl Diffusion {
         Self { sigma: PositiveMlp::new(&(vs / "sigma"), d), eta: PositiveMlp::new(&(vs / "eta"), d), cfg: cfg.clone() }
     }
 
-    fn dv_inv_sqrt(hg: &Hypergraph) -> Tensor {
-        hg.dv.clamp_min(EPS).pow_tensor_scalar(-0.5).unsqueeze(-1) * hg.valid.unsqueeze(-1)
-    }
-
     /// The hyperedge p-mean (D_E^{-1} Hᵀ ϱ(D_V^{-1/2} G))^{1/p} `[B, E, d]`,
-    /// zero on empty hyperedges.
-    fn p_mean(&self, hg: &Hypergraph, g: &Tensor) -> Tensor {
+    /// zero on empty hyperedges. 1-homogeneous: p_mean(G / c) = p_mean(G) / c.
+    fn p_mean(&self, ops: &Operators, g: &Tensor) -> Tensor {
         let p = self.cfg.p;
-        let rho = (g * Self::dv_inv_sqrt(hg)).clamp_min(0.0).pow_tensor_scalar(p);
-        let agg = hg.h.transpose(1, 2).matmul(&rho);
-        let de_inv = (hg.de.clamp_min(1.0).reciprocal() * hg.de.gt(0.0).to_kind(Kind::Float)).unsqueeze(-1);
-        let x = agg * de_inv;
+        let rho = (g * &ops.dv_inv_sqrt).clamp_min(0.0).pow_tensor_scalar(p);
+        let x = ops.ht.matmul(&rho) * &ops.de_inv;
         // The derivative of x^{1/p} is infinite at 0: clamp below at 1e-12,
         // where the gradient is then 0 (the value error is at most 1e-12^{1/p}).
-        x.clamp_min(1e-12).pow_tensor_scalar(1.0 / p) * hg.de.gt(0.0).to_kind(Kind::Float).unsqueeze(-1)
+        x.clamp_min(1e-12).pow_tensor_scalar(1.0 / p) * &ops.live
     }
 
-    /// σ(Hᵀ ϱ(D_V^{-1/2} G)) = MLP(p-mean): learned per-hyperedge features `[B, E, d]`.
-    fn edge_features(&self, hg: &Hypergraph, g: &Tensor) -> Tensor {
-        self.sigma.forward(&self.p_mean(hg, g)) * hg.de.gt(0.0).to_kind(Kind::Float).unsqueeze(-1)
+    /// φ `[B, 1, 1]` of the G whose p-mean is `mu`.
+    fn phi_of_mean(ops: &Operators, mu: &Tensor) -> Tensor {
+        let s = (mu.square().sum_dim_intlist(-1, false, Kind::Float) * &ops.w).sum_dim_intlist(-1, false, Kind::Float);
+        (s.clamp_min(EPS).sqrt() * 2.0).view([-1, 1, 1])
+    }
+
+    /// N(G) `[B, N, d]` from G's p-mean `mu`: σ (the learned MLP) on the
+    /// p-mean gives the per-hyperedge features, summed back to the vertices.
+    fn map_of_mean(&self, ops: &Operators, mu: &Tensor) -> Tensor {
+        let edges = self.sigma.forward(mu) * &ops.live;
+        self.eta.forward(&(ops.hw.matmul(&edges) * &ops.dv_inv_sqrt)) * &ops.valid
     }
 
     /// φ(G) `[B, 1, 1]`.
     pub fn phi(&self, hg: &Hypergraph, g: &Tensor) -> Tensor {
-        let mu = self.p_mean(hg, g);
-        let s = (mu.square().sum_dim_intlist(-1, false, Kind::Float) * &hg.w).sum_dim_intlist(-1, false, Kind::Float);
-        (s.clamp_min(EPS).sqrt() * 2.0).view([-1, 1, 1])
+        let ops = Operators::new(hg);
+        Self::phi_of_mean(&ops, &self.p_mean(&ops, g))
     }
 
     /// N(G) `[B, N, d]`.
     pub fn diffusion_map(&self, hg: &Hypergraph, g: &Tensor) -> Tensor {
-        let mu = self.edge_features(hg, g);
-        let hw = &hg.h * hg.w.unsqueeze(1);
-        let z = hw.matmul(&mu);
-        self.eta.forward(&(z * Self::dv_inv_sqrt(hg))) * hg.valid.unsqueeze(-1)
+        let ops = Operators::new(hg);
+        self.map_of_mean(&ops, &self.p_mean(&ops, g))
     }
 
-    /// One iteration: (α N(G) + (1 − α) E) / φ(·).
-    fn iterate(&self, hg: &Hypergraph, g: &Tensor, e: &Tensor) -> Tensor {
+    /// One iteration from G (with p-mean `mu`): F = α N(G) + (1 − α) E,
+    /// G' = F / φ(F), returned with its p-mean (that of F over φ(F)).
+    fn iterate(&self, ops: &Operators, mu: &Tensor, e: &Tensor) -> (Tensor, Tensor) {
         let a = self.cfg.alpha;
-        let f = self.diffusion_map(hg, g) * a + e * (1.0 - a);
-        &f / self.phi(hg, &f)
+        let f = self.map_of_mean(ops, mu) * a + e * (1.0 - a);
+        let mu_f = self.p_mean(ops, &f);
+        let phi = Self::phi_of_mean(ops, &mu_f);
+        (&f / &phi, mu_f / phi)
     }
 
     /// Diffuses vertex features `x_st` `[B, N, d]` on `hg`.
@@ -123,32 +125,69 @@ impl Diffusion {
     /// is recomputed from the detached previous iterate with it: the same
     /// values, gradients of one iteration (plus E's direct path).
     pub fn forward(&self, hg: &Hypergraph, x_st: &Tensor) -> Diffused {
-        let vf = hg.valid.unsqueeze(-1);
-        let x_pos = x_st.softplus() * &vf;
-        let e = &x_pos / self.phi(hg, &x_pos);
+        let ops = Operators::new(hg);
+        let x_pos = x_st.softplus() * &ops.valid;
+        let mu_x = self.p_mean(&ops, &x_pos);
+        let phi = Self::phi_of_mean(&ops, &mu_x);
+        let e = &x_pos / &phi;
         let one_step = self.cfg.gradient == DiffusionGradient::OneStep && x_st.requires_grad();
-        let step = |g: &Tensor| if one_step { tch::no_grad(|| self.iterate(hg, g, &e)) } else { self.iterate(hg, g, &e) };
-        let mut prev = e.shallow_clone();
-        let mut g = e.shallow_clone();
+        let step = |mu: &Tensor| if one_step { tch::no_grad(|| self.iterate(&ops, mu, &e)) } else { self.iterate(&ops, mu, &e) };
+        let (mut g, mut mu) = (e.shallow_clone(), mu_x / phi);
+        let mut prev_mu = mu.shallow_clone();
         let mut iterations = 0;
         let mut last_change = f64::INFINITY;
         while iterations < self.cfg.k_max {
-            let next = step(&g);
+            let (next, next_mu) = step(&mu);
             iterations += 1;
             last_change = tch::no_grad(|| {
                 let num = (&next - &g).square().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float).sqrt();
                 let den = next.square().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float).sqrt().clamp_min(EPS);
                 (num / den).max().double_value(&[])
             });
-            prev = std::mem::replace(&mut g, next);
+            g = next;
+            prev_mu = std::mem::replace(&mut mu, next_mu);
             if last_change <= self.cfg.epsilon {
                 break;
             }
         }
         if one_step {
-            g = self.iterate(hg, &prev.detach(), &e);
+            g = self.iterate(&ops, &prev_mu.detach(), &e).0;
         }
         Diffused { g, iterations, last_change }
+    }
+}
+
+/// The hypergraph's operators, computed once per diffusion.
+struct Operators {
+    /// D_V^{-1/2} `[B, N, 1]` (0 on invalid vertices).
+    dv_inv_sqrt: Tensor,
+    /// Hᵀ `[B, E, N]`.
+    ht: Tensor,
+    /// D_E^{-1} `[B, E, 1]` (0 on empty hyperedges).
+    de_inv: Tensor,
+    /// 1 on non-empty hyperedges `[B, E, 1]`.
+    live: Tensor,
+    /// H W `[B, N, E]`.
+    hw: Tensor,
+    /// w(e) `[B, E]`.
+    w: Tensor,
+    /// 1 on valid vertices `[B, N, 1]`.
+    valid: Tensor,
+}
+
+impl Operators {
+    fn new(hg: &Hypergraph) -> Self {
+        let valid = hg.valid.unsqueeze(-1);
+        let live = hg.de.gt(0.0).to_kind(Kind::Float).unsqueeze(-1);
+        Self {
+            dv_inv_sqrt: hg.dv.clamp_min(EPS).pow_tensor_scalar(-0.5).unsqueeze(-1) * &valid,
+            ht: hg.h.transpose(1, 2).contiguous(),
+            de_inv: hg.de.clamp_min(1.0).reciprocal().unsqueeze(-1) * &live,
+            live,
+            hw: &hg.h * hg.w.unsqueeze(1),
+            w: hg.w.shallow_clone(),
+            valid,
+        }
     }
 }
 

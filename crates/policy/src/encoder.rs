@@ -31,8 +31,11 @@ pub fn linear(vs: nn::Path, i: i64, o: i64, gain: f64) -> nn::Linear {
 }
 
 /// A linear layer computed at the configured precision: under `bf16` the
-/// input and the (fp32) weights are cast to bfloat16 for the product and
-/// the output comes back as fp32, so gradients reach fp32 weights.
+/// input and the (fp32) weights are cast to bfloat16 for the product (fp32
+/// accumulation, AMX where the CPU has it) and the output comes back as
+/// fp32; gradients reach the fp32 weights through the casts. (Activations
+/// kept in bfloat16 end to end were measured 2x slower on this CPU: its
+/// element-wise bf16 kernels convert internally.)
 #[derive(Debug)]
 pub struct Dense {
     lin: nn::Linear,
@@ -53,6 +56,11 @@ impl Dense {
             }
         }
     }
+}
+
+/// `x` `[.., L, d]` with the rows of invalid entities (`valid` `[.., L]`) zeroed.
+fn mask_rows(x: &Tensor, valid: &Tensor) -> Tensor {
+    x * valid.unsqueeze(-1).to_kind(x.kind())
 }
 
 /// Multi-head attention on `Tensor::scaled_dot_product_attention` (fused).
@@ -120,10 +128,10 @@ impl MultiHead {
         KeysValues { k: self.split(self.k.forward(context)), v: self.split(self.v.forward(context)) }
     }
 
-    /// The additive key mask `[B, 1, 1, Lk]` of `key_valid` `[B, Lk]`.
-    fn key_bias(key_valid: &Tensor) -> Tensor {
+    /// The additive key mask `[B, 1, 1, Lk]` of `key_valid` `[B, Lk]`, of kind `kind`.
+    fn key_bias(key_valid: &Tensor, kind: Kind) -> Tensor {
         let s = key_valid.size();
-        key_valid.logical_not().to_kind(Kind::Float).multiply_scalar(MASKED).view([s[0], 1, 1, s[1]])
+        key_valid.logical_not().to_kind(kind).multiply_scalar(MASKED).view([s[0], 1, 1, s[1]])
     }
 
     /// The attention weights that [`MultiHead::forward`] applies, written
@@ -135,7 +143,7 @@ impl MultiHead {
         let q = self.split(self.q.forward(query));
         let kv = self.keys_values(context);
         let dh = q.size()[3];
-        (q.matmul(&kv.k.transpose(-2, -1)) / (dh as f64).sqrt() + Self::key_bias(key_valid)).softmax(-1, Kind::Float)
+        (q.matmul(&kv.k.transpose(-2, -1)) / (dh as f64).sqrt() + Self::key_bias(key_valid, q.kind())).softmax(-1, Kind::Float)
     }
 
     /// `query` `[B, Lq, d]` attends to projected keys and values with
@@ -143,7 +151,8 @@ impl MultiHead {
     pub fn attend(&self, query: &Tensor, kv: &KeysValues, key_valid: &Tensor) -> Tensor {
         let (b, lq, d) = query.size3().unwrap_or((0, 0, 0));
         let q = self.split(self.q.forward(query));
-        let a = Tensor::scaled_dot_product_attention(&q, &kv.k, &kv.v, Some(Self::key_bias(key_valid)), 0.0, false, None, false);
+        let bias = Self::key_bias(key_valid, q.kind());
+        let a = Tensor::scaled_dot_product_attention(&q, &kv.k, &kv.v, Some(bias), 0.0, false, None, false);
         self.o.forward(&a.transpose(1, 2).reshape([b, lq, d]))
     }
 
@@ -192,7 +201,7 @@ impl Block {
     pub fn forward_with(&self, x: &Tensor, valid: &Tensor, kv: &KeysValues, key_valid: &Tensor) -> Tensor {
         let x = self.ln1.forward(&(x + self.attn.attend(x, kv, key_valid)));
         let x = self.ln2.forward(&(&x + self.ff2.forward(&self.ff1.forward(&x).relu())));
-        x * valid.unsqueeze(-1).to_kind(Kind::Float)
+        mask_rows(&x, valid)
     }
 
     /// Self-attention block.
@@ -246,13 +255,16 @@ impl SpatialTemporal {
         let (h, d) = (x.robots.size()[1], self.frame_embedding.size()[1]);
         let tokens = Tensor::cat(&[self.embed_robot.forward(&x.robots), self.embed_human.forward(&x.humans)], 2);
         let valid = Tensor::cat(&[&batch.robot_mask, &batch.human_mask], 2);
-        (tokens + self.frame_embedding.view([1, h, 1, d]), valid)
+        let frames = self.frame_embedding.to_kind(tokens.kind());
+        (tokens + frames.view([1, h, 1, d]), valid)
     }
 
     /// POI tokens `[B, P, d]` with the current frame's embedding.
     fn poi_tokens_now(&self, x: &Scaled) -> Tensor {
         let (h, d) = (x.robots.size()[1], self.frame_embedding.size()[1]);
-        self.embed_poi.forward(&x.pois) + self.frame_embedding.select(0, h - 1).view([1, 1, d])
+        let pois = self.embed_poi.forward(&x.pois);
+        let frame = self.frame_embedding.select(0, h - 1).to_kind(pois.kind());
+        pois + frame.view([1, 1, d])
     }
 
     /// Every entity's tokens over the history `[B, H, N, d]` (POIs repeated,
@@ -263,7 +275,8 @@ impl SpatialTemporal {
         let p = x.pois.size()[1];
         let d = self.frame_embedding.size()[1];
         let (moving, moving_valid) = self.moving_tokens(batch, x);
-        let pois = self.embed_poi.forward(&x.pois).unsqueeze(1) + self.frame_embedding.view([1, h, 1, d]);
+        let pois = self.embed_poi.forward(&x.pois).unsqueeze(1);
+        let pois = &pois + self.frame_embedding.to_kind(pois.kind()).view([1, h, 1, d]);
         let tokens = Tensor::cat(&[moving, pois], 2);
         let valid = Tensor::cat(&[moving_valid, batch.poi_mask.unsqueeze(1).expand([b, h, p], false)], 2);
         (tokens, valid)
@@ -326,7 +339,7 @@ impl SpatialTemporal {
         let vt = valid.permute([0, 2, 1]).reshape([b * n, h]);
         let xt = self.temporal(seq(&tokens), &vt);
         let fused = self.fuse(&seq(&xs), &xt, &vt).view([b, n, d]);
-        fused * valid.select(1, h - 1).unsqueeze(-1).to_kind(Kind::Float)
+        mask_rows(&fused, &valid.select(1, h - 1)).to_kind(Kind::Float)
     }
 
     /// Robots and pedestrians through every frame; POIs as static tokens.
@@ -359,6 +372,6 @@ impl SpatialTemporal {
         let xt_p = self.temporal(pois.reshape([b * p, 1, d]), &vp);
         let fused_p = self.fuse(&xp.reshape([b * p, 1, d]), &xt_p, &vp).view([b, p, d]);
         let valid_now = Tensor::cat(&[moving_valid.select(1, h - 1), poi_valid.shallow_clone()], 1);
-        Tensor::cat(&[fused_m, fused_p], 1) * valid_now.unsqueeze(-1).to_kind(Kind::Float)
+        mask_rows(&Tensor::cat(&[fused_m, fused_p], 1), &valid_now).to_kind(Kind::Float)
     }
 }

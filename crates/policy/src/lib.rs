@@ -17,7 +17,7 @@ pub mod hypergraph;
 pub mod model;
 pub mod profile;
 
-pub use batch::ObsBatch;
+pub use batch::{ObsBatch, Packed};
 pub use config::{
     DiffusionConfig, DiffusionGradient, HypergraphConfig, LearnedMethod, PoiTokens, PolicyConfig, PolicyConfigError, Precision,
 };

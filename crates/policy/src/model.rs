@@ -18,18 +18,21 @@
 //! Orthogonal initialisation; actor output layers gain 0.01.
 
 use tch::nn::{self, Module};
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor};
 
-use crate::batch::ObsBatch;
-use crate::config::{LearnedMethod, PolicyConfig};
+use crate::batch::{ObsBatch, Packed};
+use crate::config::{EntitySlots, LearnedMethod, PolicyConfig};
 use crate::diffusion::Diffusion;
 use crate::encoder::{SpatialTemporal, linear};
 use crate::features::{self, HUMAN_WIDTH, InputScales, LOCAL_FEATURES, POI_WIDTH};
 use crate::hypergraph;
 use crate::profile::Laps;
-use hsam_sim::obs::ObsLayout;
+use hsam_sim::obs::{ObsLayout, Observation};
 
 const ACTOR_GAIN: f64 = 0.01;
+/// Batches smaller than this are not packed (measured: at the rollout's 24
+/// rows packing doubled the inference time; PPO minibatches have ~800).
+pub const PACK_MIN_ROWS: usize = 256;
 const MASKED_LOGIT: f64 = -1e9;
 
 /// Hidden → hidden → out MLP with tanh activations (on-policy MAPPO style).
@@ -153,6 +156,7 @@ pub struct ActorCritic {
     critic_norm: nn::LayerNorm,
     macro_critic: Mlp,
     local_critic: Mlp,
+    entity_slots: EntitySlots,
     /// Inference-time ablation: G* zeroed, the heads read X_ST alone.
     pub ablate_hypergraph: bool,
 }
@@ -201,6 +205,7 @@ impl ActorCritic {
             critic_norm,
             macro_critic,
             local_critic,
+            entity_slots: cfg.entity_slots,
             ablate_hypergraph: false,
         }
     }
@@ -210,9 +215,10 @@ impl ActorCritic {
     }
 
     fn features(&self, batch: &ObsBatch, x: &features::Scaled, laps: &mut Laps) -> Features {
-        let r = self.layout.robot_capacity as i64;
-        let m = self.layout.human_capacity as i64;
-        let p = self.layout.poi_capacity as i64;
+        // Slot counts from the batch: a packed group has fewer than the layout's capacities.
+        let r = batch.robots.size()[2];
+        let m = batch.humans.size()[2];
+        let p = batch.pois.size()[1];
         match &self.encoder {
             Encoder::Hyper { st, diffusion, g_norm, k, scale } => {
                 let x_st = st.forward(batch, x);
@@ -278,20 +284,60 @@ impl ActorCritic {
         }
     }
 
-    /// The actor for a PPO minibatch: rows `[0, n_local)` of `batch` are
-    /// local-action samples, the rest macro-action samples. One encoder pass
+    /// `obs` as the encoder takes them: packed into groups under
+    /// `entity_slots = "packed"` (the transformer encoders) from
+    /// [`PACK_MIN_ROWS`] rows on, one padded group otherwise (MLP-SAMARL's
+    /// input has a fixed width; a small batch, such as a rollout step's,
+    /// loses more to one call per group than it saves).
+    pub fn pack(&self, obs: &[&Observation], device: Device) -> Packed {
+        match (&self.encoder, self.entity_slots) {
+            (Encoder::Hyper { .. }, EntitySlots::Packed) if obs.len() >= PACK_MIN_ROWS => ObsBatch::packed(obs, &self.layout, device),
+            _ => Packed::whole(ObsBatch::new(obs, &self.layout, device)),
+        }
+    }
+
+    /// Ego features `[B, d]`, POI features `[B, P, d]`, explicit local
+    /// features and action masks of a packed batch, in its original row order.
+    fn packed_features(&self, packed: &Packed, laps: &mut Laps) -> (Tensor, Tensor, Tensor, Tensor, i64) {
+        let (mut ego, mut pois, mut local, mut mask, mut iterations) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), 0);
+        for batch in &packed.groups {
+            let x = features::scale(batch, &self.scales);
+            laps.lap("batch building");
+            let f = self.features(batch, &x, laps);
+            ego.push(f.ego);
+            pois.push(f.pois);
+            local.push(x.local);
+            mask.push(batch.action_mask.shallow_clone());
+            iterations = iterations.max(f.iterations);
+        }
+        let rows = |parts: &[Tensor]| Tensor::cat(parts, 0).index_select(0, &packed.inverse);
+        (rows(&ego), rows(&pois), rows(&local), rows(&mask), iterations)
+    }
+
+    /// [`ActorCritic::actor`] of a packed batch (see [`ActorCritic::pack`]).
+    pub fn actor_packed(&self, packed: &Packed) -> ActorOutput {
+        let (ego, pois, local, mask, iterations) = self.packed_features(packed, &mut Laps::default());
+        let (macro_in, local_in) = Self::join(&ego, &pois, &local);
+        ActorOutput {
+            macro_logits: self.macro_logits(&macro_in, &mask),
+            local_mean: self.local_mean(&local_in),
+            local_log_std: self.actor_log_std(),
+            diffusion_iterations: iterations,
+        }
+    }
+
+    /// The actor for a PPO minibatch: rows `[0, n_local)` are local-action
+    /// samples, the rest macro-action samples. One encoder pass per group
     /// over all rows; each head runs on its own rows only.
-    pub fn actor_split(&self, batch: &ObsBatch, n_local: i64, laps: &mut Laps) -> TrainOutput {
-        let x = features::scale(batch, &self.scales);
-        laps.lap("batch building");
-        let f = self.features(batch, &x, laps);
-        let n_macro = batch.len() - n_local;
-        let (_, local_in) = Self::join(&f.ego.narrow(0, 0, n_local), &f.pois.narrow(0, 0, n_local), &x.local.narrow(0, 0, n_local));
+    pub fn actor_split(&self, packed: &Packed, n_local: i64, laps: &mut Laps) -> TrainOutput {
+        let (ego, pois, local, mask, _) = self.packed_features(packed, laps);
+        let n_macro = ego.size()[0] - n_local;
+        let (_, local_in) = Self::join(&ego.narrow(0, 0, n_local), &pois.narrow(0, 0, n_local), &local.narrow(0, 0, n_local));
         let local_mean = self.local_mean(&local_in);
         let macro_logits = (n_macro > 0).then(|| {
             let (macro_in, _) =
-                Self::join(&f.ego.narrow(0, n_local, n_macro), &f.pois.narrow(0, n_local, n_macro), &x.local.narrow(0, n_local, n_macro));
-            self.macro_logits(&macro_in, &batch.action_mask.narrow(0, n_local, n_macro))
+                Self::join(&ego.narrow(0, n_local, n_macro), &pois.narrow(0, n_local, n_macro), &local.narrow(0, n_local, n_macro));
+            self.macro_logits(&macro_in, &mask.narrow(0, n_local, n_macro))
         });
         laps.lap("heads");
         TrainOutput { local_mean, local_log_std: self.actor_log_std(), macro_logits }
@@ -576,22 +622,22 @@ mod tests {
         assert!(dl + dm > 1e-7, "with history the two computations should differ");
     }
 
-    /// At initialisation, on real observations of a paper config (3 robots,
-    /// 5 pedestrians, 10 POIs in 50 m × 50 m): no first tanh layer is
-    /// saturated (< 5 % of units) and the ego token's attention is spread
-    /// over the valid entities (normalised entropy ≥ 0.5; raw 30–50 m POI
-    /// offsets made it one-hot).
-    #[test]
-    fn inputs_at_init_neither_saturate_nor_make_attention_one_hot() {
+    /// configs/3r5h10p.toml's sim config.
+    fn paper_config() -> SimConfig {
         let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/3r5h10p.toml")).unwrap();
         let table: toml::Table = toml::from_str(&text).unwrap();
-        let cfg: SimConfig = table["sim"].clone().try_into().unwrap();
-        let layout = ObsLayout::new(&cfg);
-        let mut all = Vec::new();
-        let mut states = Vec::new();
-        for seed in 0..8 {
+        table["sim"].clone().try_into().unwrap()
+    }
+
+    /// Observations and critic inputs of every robot over `episodes`
+    /// episodes of scripted driving for `steps` steps: after every step
+    /// (`each_step`) or after the last.
+    fn driven(cfg: &SimConfig, episodes: u64, steps: usize, each_step: bool) -> (Vec<Observation>, Vec<f32>) {
+        let layout = ObsLayout::new(cfg);
+        let (mut all, mut states) = (Vec::new(), Vec::new());
+        for seed in 0..episodes {
             let mut env = Env::new(cfg.clone(), seed).unwrap();
-            for step in 0..40 {
+            for step in 0..steps {
                 let mut a = Action::zeros(cfg.robots.count);
                 for i in env.needs_decision().collect::<Vec<_>>() {
                     a.targets[i] = env.unvisited().nth(i);
@@ -600,18 +646,98 @@ mod tests {
                     *v = hsam_sim::DVec2::new(((step + i) as f64 * 0.3).cos(), ((step * 2 + i) as f64 * 0.2).sin());
                 }
                 env.step(&a).unwrap();
-            }
-            let mut state = Vec::new();
-            obs::global_state_into(&env, &layout, &mut state);
-            for i in 0..cfg.robots.count {
-                let mut o = Observation::new(&layout);
-                obs::observe_into(&env, &layout, i, &mut o);
-                all.push(o);
-                let mut c = Vec::new();
-                critic_input_into(&state, i, &layout, &mut c);
-                states.extend(c);
+                if !each_step && step + 1 < steps {
+                    continue;
+                }
+                let mut state = Vec::new();
+                obs::global_state_into(&env, &layout, &mut state);
+                for i in 0..cfg.robots.count {
+                    let mut o = Observation::new(&layout);
+                    obs::observe_into(&env, &layout, i, &mut o);
+                    all.push(o);
+                    let mut c = Vec::new();
+                    critic_input_into(&state, i, &layout, &mut c);
+                    states.extend(c);
+                }
             }
         }
+        (all, states)
+    }
+
+    /// Observations (and critic inputs) of every robot of 8 episodes of
+    /// configs/3r5h10p.toml after 40 steps of scripted driving.
+    fn paper_observations() -> (SimConfig, ObsLayout, Vec<Observation>, Vec<f32>) {
+        let cfg = paper_config();
+        let (all, states) = driven(&cfg, 8, 40, false);
+        (cfg.clone(), ObsLayout::new(&cfg), all, states)
+    }
+
+    /// Fast equals plain: packed entity slots give the padded batch's
+    /// outputs, row for row, on observations that see different numbers of
+    /// robots and pedestrians (a 5 m sensor range makes them vary).
+    #[test]
+    fn packed_entity_slots_equal_padded_ones() {
+        let mut cfg = paper_config();
+        cfg.robots.sensor_range = 5.0;
+        let layout = ObsLayout::new(&cfg);
+        let (all, _) = driven(&cfg, 6, 30, true);
+        let rows: Vec<&Observation> = all.iter().collect();
+        tch::manual_seed(0);
+        let vs = VarStore::new(Device::Cpu);
+        // Every sample runs k_max diffusion iterations, so the groups stop where the whole batch does.
+        let mut policy = PolicyConfig::default();
+        policy.diffusion.epsilon = 1e-30;
+        let m = ActorCritic::new(&vs.root(), LearnedMethod::HyperSamarl, &policy, &layout, InputScales::new(&cfg));
+        let packed = m.pack(&rows, Device::Cpu);
+        assert!(packed.groups.len() >= 3, "the case should need several groups, got {}", packed.groups.len());
+        let slots: i64 = packed.groups.iter().map(|g| g.len() * (g.robots.size()[2] + g.humans.size()[2])).sum();
+        let padded_slots = rows.len() as i64 * (layout.robot_capacity + layout.human_capacity) as i64;
+        assert!(slots < padded_slots, "packing should cut slots: {slots} of {padded_slots}");
+        let n_local = rows.len() as i64 - 20;
+        let a = m.actor_split(&packed, n_local, &mut Laps::default());
+        let b = m.actor_split(&Packed::whole(ObsBatch::new(&rows, &layout, Device::Cpu)), n_local, &mut Laps::default());
+        let diff = |x: &Tensor, y: &Tensor| (x - y).abs().max().double_value(&[]);
+        assert!(diff(&a.local_mean, &b.local_mean) < 1e-5, "{}", diff(&a.local_mean, &b.local_mean));
+        let legal = ObsBatch::new(&rows[n_local as usize..], &layout, Device::Cpu).action_mask.to_kind(Kind::Float);
+        let (am, bm) = (a.macro_logits.unwrap() * &legal, b.macro_logits.unwrap() * &legal);
+        assert!(diff(&am, &bm) < 1e-4, "{}", diff(&am, &bm));
+    }
+
+    /// bf16 activations in the encoder stay close to fp32 with the same
+    /// weights (bfloat16 keeps 8 mantissa bits: ~1 % relative error per op).
+    #[test]
+    fn bf16_encoder_stays_close_to_fp32() {
+        let (cfg, layout, all, _) = paper_observations();
+        let rows: Vec<&Observation> = all.iter().collect();
+        let batch = ObsBatch::new(&rows, &layout, Device::Cpu);
+        let build = |precision| {
+            let vs = VarStore::new(Device::Cpu);
+            let policy = PolicyConfig { precision, ..PolicyConfig::default() };
+            let m = ActorCritic::new(&vs.root(), LearnedMethod::HyperSamarl, &policy, &layout, InputScales::new(&cfg));
+            (vs, m)
+        };
+        let (vs32, m32) = build(crate::config::Precision::Fp32);
+        let (mut vs16, m16) = build(crate::config::Precision::Bf16);
+        vs16.copy(&vs32).unwrap();
+        let (a, b) = (m32.actor(&batch), m16.actor(&batch));
+        let legal = batch.action_mask.to_kind(Kind::Float);
+        let rel = |x: &Tensor, y: &Tensor| ((x - y).abs().max() / x.abs().max().clamp_min(1e-9)).double_value(&[]);
+        let (dl, dm) = (rel(&a.local_mean, &b.local_mean), rel(&(&a.macro_logits * &legal), &(&b.macro_logits * &legal)));
+        assert!(b.local_mean.kind() == Kind::Float && dl < 0.1 && dm < 0.1, "relative differences {dl} {dm}");
+        // Gradients reach the fp32 weights through the casts.
+        m16.actor(&batch).local_mean.sum(Kind::Float).backward();
+        let g = vs16.variables()["st.embed_robot.weight"].grad();
+        assert!(g.defined() && g.kind() == Kind::Float && g.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+    }
+
+    /// At initialisation, on real observations of a paper config (3 robots,
+    /// 5 pedestrians, 10 POIs in 50 m × 50 m): no first tanh layer is
+    /// saturated (< 5 % of units) and the ego token's attention is spread
+    /// over the valid entities (normalised entropy ≥ 0.5; raw 30–50 m POI
+    /// offsets made it one-hot).
+    #[test]
+    fn inputs_at_init_neither_saturate_nor_make_attention_one_hot() {
+        let (cfg, layout, all, states) = paper_observations();
         let batch = ObsBatch::new(&all.iter().collect::<Vec<_>>(), &layout, Device::Cpu);
         let state = Tensor::from_slice(&states).view([all.len() as i64, -1]);
         for method in LearnedMethod::ALL {

@@ -1,22 +1,30 @@
 //! Wall-clock laps of named stages, for `hsam bench train --profile`. A
 //! disabled `Laps` costs one branch per lap. libtorch's CPU ops return when
-//! their work is done, so a lap measures the stage itself (on a GPU, laps
-//! would need a device synchronisation and are not taken).
+//! their work is done, so a lap measures the stage itself; on a GPU each
+//! lap first waits for the device (which also slows the profiled run).
 
 use std::time::Instant;
+
+use tch::Device;
 
 #[derive(Debug, Default)]
 pub struct Laps {
     last: Option<Instant>,
     enabled: bool,
+    /// CUDA device to synchronise before each lap.
+    cuda: Option<usize>,
     /// Seconds per stage, in first-seen order.
     pub totals: Vec<(&'static str, f64)>,
 }
 
 impl Laps {
-    /// Laps that record.
-    pub fn enabled() -> Self {
-        Self { enabled: true, ..Self::default() }
+    /// Laps that record, of work on `device`.
+    pub fn enabled(device: Device) -> Self {
+        let cuda = match device {
+            Device::Cuda(i) => Some(i),
+            _ => None,
+        };
+        Self { enabled: true, cuda, ..Self::default() }
     }
 
     pub fn is_enabled(&self) -> bool {
@@ -34,6 +42,9 @@ impl Laps {
     pub fn lap(&mut self, stage: &'static str) {
         if !self.enabled {
             return;
+        }
+        if let Some(i) = self.cuda {
+            tch::Cuda::synchronize(i as i64);
         }
         let now = Instant::now();
         let dt = self.last.map_or(0.0, |t| now.duration_since(t).as_secs_f64());
@@ -60,7 +71,7 @@ mod tests {
         off.start();
         off.lap("a");
         assert!(off.totals.is_empty());
-        let mut on = Laps::enabled();
+        let mut on = Laps::enabled(Device::Cpu);
         on.start();
         std::thread::sleep(std::time::Duration::from_millis(2));
         on.lap("a");

@@ -3,7 +3,7 @@
 
 use hsam_baselines::Allocator;
 use hsam_eval::BatchController;
-use hsam_policy::{ActorCritic, ObsBatch};
+use hsam_policy::ActorCritic;
 use hsam_sim::obs::{self, Observation};
 use hsam_sim::{Action, Controller, ControllerError, DVec2, Env};
 use rand::{RngExt, SeedableRng};
@@ -102,8 +102,8 @@ impl BatchController for LearnedController<'_> {
             }
         }
         let rows: Vec<&Observation> = live.iter().filter_map(|&(slot, _)| self.slots[slot].as_ref()).flat_map(|ep| &ep.obs).collect();
-        let batch = ObsBatch::new(&rows, &layout, self.device);
-        let out = tch::no_grad(|| self.net.actor(&batch));
+        let batch = self.net.pack(&rows, self.device);
+        let out = tch::no_grad(|| self.net.actor_packed(&batch));
         let p = layout.poi_capacity;
         let logits: Vec<f32> = out.macro_logits.to_device(Device::Cpu).to_kind(Kind::Float).view([-1]).try_into()?;
         let mean: Vec<f32> = out.local_mean.to_device(Device::Cpu).to_kind(Kind::Float).view([-1]).try_into()?;

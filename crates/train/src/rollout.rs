@@ -6,9 +6,10 @@
 //! of a rollout completes in a later one.
 
 use hsam_baselines::Allocator;
-use hsam_policy::{ObsBatch, critic_input_into, critic_input_len};
+use hsam_policy::{critic_input_into, critic_input_len};
 use hsam_sim::obs::{self, ObsLayout, Observation};
 use hsam_sim::{Action, DVec2, Env, EnvState, StepOutcome};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
@@ -117,6 +118,9 @@ impl Slot {
     }
 }
 
+/// From this many envs on, a rollout steps them in parallel (rayon).
+const PARALLEL_ENVS: usize = 32;
+
 impl Trainer {
     pub(crate) fn new_slot(&mut self) -> Result<Slot, TrainError> {
         let seed = self.next_seed();
@@ -182,9 +186,9 @@ impl Trainer {
         self.laps.start();
         for _step in 0..self.train.num_steps {
             let (observations, critics) = self.observe_all();
-            let batch = ObsBatch::new(&observations.iter().collect::<Vec<_>>(), &self.layout, self.device);
+            let batch = self.net.pack(&observations.iter().collect::<Vec<_>>(), self.device);
             self.laps.lap("rollout: observations");
-            let out = tch::no_grad(|| self.net.actor(&batch));
+            let out = tch::no_grad(|| self.net.actor_packed(&batch));
             let logits = Self::to_vec(&out.macro_logits)?;
             let mean = Self::to_vec(&out.local_mean)?;
             let log_std = Self::to_vec(&out.local_log_std)?;
@@ -198,9 +202,11 @@ impl Trainer {
             let std = [log_std[0].exp(), log_std[1].exp()];
             self.laps.lap("rollout: inference");
 
+            // Actions for every env, in env order from the trainer's stream.
             let mut observations = observations.into_iter();
             let mut critics = critics.into_iter();
-            let mut outcomes: Vec<StepOutcome> = Vec::with_capacity(self.slots.len());
+            let mut actions: Vec<Action> = Vec::with_capacity(self.slots.len());
+            let mut step_samples: Vec<Vec<LocalSample>> = Vec::with_capacity(self.slots.len());
             for (e, slot) in self.slots.iter_mut().enumerate() {
                 let mut action = Action::zeros(n);
                 if let Some(a) = &mut slot.rta {
@@ -246,7 +252,18 @@ impl Trainer {
                         end: End::Continue,
                     });
                 }
-                let outcome = slot.env.step(&action)?;
+                actions.push(action);
+                step_samples.push(step_obs);
+            }
+            // Every env steps on its own state: in parallel when there are many
+            // (the GPU path), with the same results as in sequence.
+            let outcomes: Vec<StepOutcome> = if self.slots.len() >= PARALLEL_ENVS {
+                self.slots.par_iter_mut().zip(&actions).map(|(slot, a)| slot.env.step(a)).collect::<Result<_, _>>()?
+            } else {
+                self.slots.iter_mut().zip(&actions).map(|(slot, a)| slot.env.step(a)).collect::<Result<_, _>>()?
+            };
+            self.laps.lap("rollout: env steps");
+            for ((slot, outcome), step_obs) in self.slots.iter_mut().zip(&outcomes).zip(step_samples) {
                 for (i, mut s) in step_obs.into_iter().enumerate() {
                     s.reward = outcome.rewards[i] as f32;
                     slot.local[i].push(s);
@@ -256,7 +273,6 @@ impl Trainer {
                     }
                 }
                 slot.episode_return += outcome.rewards.iter().sum::<f64>() / n as f64;
-                outcomes.push(outcome);
             }
             self.env_steps += self.slots.len() as u64;
 
@@ -294,7 +310,7 @@ impl Trainer {
                 slot.rta = fresh.rta;
                 slot.episode_return = 0.0;
             }
-            self.laps.lap("rollout: env steps");
+            self.laps.lap("rollout: transitions");
         }
         self.episodes += episodes_done;
         Ok(episodes_done)

@@ -379,8 +379,28 @@ pub struct CheckpointMeta {
     pub state: TrainState,
 }
 
-/// Current checkpoint format.
-pub const CHECKPOINT_FORMAT: u32 = 2;
+/// Current checkpoint format. Format 3 added `policy.poi_tokens`,
+/// `policy.precision` and `policy.diffusion.gradient` (same weights).
+pub const CHECKPOINT_FORMAT: u32 = 3;
+
+impl CheckpointMeta {
+    /// The metadata in the current format. Format 2 had no POI-token,
+    /// precision or diffusion-gradient choice: it computed POI tokens with
+    /// history, unrolled gradients and fp32, so those are set (the new
+    /// fields' defaults would silently change what its weights compute).
+    pub fn upgraded(&self) -> Result<CheckpointMeta, TrainError> {
+        let mut meta = self.clone();
+        match meta.format {
+            CHECKPOINT_FORMAT => {}
+            2 => {
+                meta.policy = meta.policy.paper_literal();
+                meta.format = CHECKPOINT_FORMAT;
+            }
+            f => return Err(TrainError::Checkpoint(format!("format {f} is not supported (expected 2 or {CHECKPOINT_FORMAT})"))),
+        }
+        Ok(meta)
+    }
+}
 
 impl Trainer {
     pub fn checkpoint_meta(&self) -> CheckpointMeta {
@@ -395,9 +415,7 @@ impl Trainer {
 
     /// A trainer that continues the run saved in (`meta`, `tensors`).
     pub fn resume(meta: &CheckpointMeta, tensors: &[(String, Tensor)], device: Device) -> Result<Self, TrainError> {
-        if meta.format != CHECKPOINT_FORMAT {
-            return Err(TrainError::Checkpoint(format!("format {} is not the supported format {CHECKPOINT_FORMAT}", meta.format)));
-        }
+        let meta = &meta.upgraded()?;
         let mut t = Self::new(meta.sim.clone(), meta.policy.clone(), meta.train.clone(), meta.state.method, meta.state.seed, device)?;
         t.restore(&meta.state, tensors)?;
         Ok(t)
@@ -415,9 +433,7 @@ impl LoadedPolicy {
     /// Builds the network the checkpoint describes and loads its weights;
     /// every mismatch is named.
     pub fn new(meta: CheckpointMeta, tensors: &[(String, Tensor)], device: Device) -> Result<Self, TrainError> {
-        if meta.format != CHECKPOINT_FORMAT {
-            return Err(TrainError::Checkpoint(format!("format {} is not the supported format {CHECKPOINT_FORMAT}", meta.format)));
-        }
+        let meta = meta.upgraded()?;
         meta.sim.validate().map_err(|e| TrainError::Checkpoint(format!("its sim config: {e}")))?;
         meta.policy.validate().map_err(|e| TrainError::Checkpoint(format!("its policy config: {e}")))?;
         let layout = ObsLayout::new(&meta.sim);

@@ -142,3 +142,36 @@ fn a_nan_stops_training_naming_the_iteration() {
         other => panic!("expected a non-finite error, got {:?}", other.map(|s| s.iteration)),
     }
 }
+
+/// A format-2 checkpoint (before the POI-token / gradient / precision
+/// choices) loads as the computation it was trained with; unknown formats
+/// are refused with the format named.
+#[test]
+fn older_checkpoints_keep_the_computation_they_were_trained_with() {
+    let t = trainer(LearnedMethod::HyperSamarl, 1);
+    let mut meta = t.checkpoint_meta();
+    meta.format = 2;
+    let loaded = LoadedPolicy::new(meta.clone(), &t.tensors(), Device::Cpu).unwrap();
+    assert_eq!(loaded.meta.policy, t.policy.paper_literal());
+    assert_eq!(loaded.meta.format, hsam_train::CHECKPOINT_FORMAT);
+    meta.format = 1;
+    let err = LoadedPolicy::new(meta, &t.tensors(), Device::Cpu).err().unwrap().to_string();
+    assert!(err.contains("format 1"), "{err}");
+}
+
+/// With many envs the rollout steps them in parallel: the run must not
+/// depend on the number of threads.
+#[test]
+fn parallel_env_steps_do_not_change_the_run() {
+    let run = |threads| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let (p, t) = small();
+            let t = TrainConfig { num_envs: 32, num_steps: 6, ..t };
+            let mut tr = Trainer::new(sim(3), p, t, LearnedMethod::HyperSamarl, 5, Device::Cpu).unwrap();
+            let s = stats_without_timing(tr.iterate().unwrap());
+            (s, weights(&tr))
+        })
+    };
+    assert_eq!(run(1), run(2));
+}
