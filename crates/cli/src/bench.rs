@@ -158,6 +158,11 @@ pub struct TrainBenchArgs {
     /// Time each change alone: paper-literal, + static POI tokens, + one-step gradient, default.
     #[arg(long)]
     ladder: bool,
+    /// Start every timed run from this checkpoint's weights and episodes in progress (its
+    /// method and configs; not with --config / --method): a trained policy's rollouts see
+    /// the states training really sees, where robots spread out and see fewer others.
+    #[arg(long, value_name = "DIR")]
+    checkpoint: Option<PathBuf>,
     /// One JSON object per method, variant and device.
     #[arg(long)]
     json: bool,
@@ -226,9 +231,23 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
     if a.iterations < 1 || a.threads < 1 {
         anyhow::bail!("--iterations and --threads must be at least 1");
     }
-    let mut exp = match &a.config {
-        Some(p) => Experiment::load(p)?,
-        None => Experiment::parse(crate::files::SHIPPED[0].1, crate::files::SHIPPED[0].0)?,
+    let start = match &a.checkpoint {
+        Some(dir) => {
+            if a.config.is_some() || !a.methods.is_empty() {
+                anyhow::bail!("--checkpoint takes the method and configs from the checkpoint: drop --config and --method");
+            }
+            let (meta, tensors) = crate::files::read_checkpoint(dir)?;
+            let meta = meta.upgraded().map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+            Some((meta, tensors))
+        }
+        None => None,
+    };
+    let mut exp = match (&start, &a.config) {
+        (Some((meta, _)), _) => {
+            Experiment { sim: meta.sim.clone(), baselines: Default::default(), policy: meta.policy.clone(), train: meta.train.clone() }
+        }
+        (None, Some(p)) => Experiment::load(p)?,
+        (None, None) => Experiment::parse(crate::files::SHIPPED[0].1, crate::files::SHIPPED[0].0)?,
     };
     exp.train.threads = a.threads;
     let devices = if a.devices.is_empty() {
@@ -240,7 +259,11 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
     } else {
         a.devices.iter().map(|d| d.device()).collect::<Result<Vec<_>>>()?
     };
-    let methods = if a.methods.is_empty() { hsam_policy::LearnedMethod::ALL.to_vec() } else { a.methods.clone() };
+    let methods = match (&start, a.methods.is_empty()) {
+        (Some((meta, _)), _) => vec![meta.state.method],
+        (None, true) => hsam_policy::LearnedMethod::ALL.to_vec(),
+        (None, false) => a.methods.clone(),
+    };
     if !a.json {
         println!(
             "| device | method | variant | env-steps/s (whole loop) | rollout ms | update ms | validation ms | inference ms (batch) |"
@@ -257,7 +280,7 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
             };
             for &variant in variants {
                 let policy = variant.policy(&exp.policy);
-                let r = time_training(&exp, policy, method, variant, device, &a)?;
+                let r = time_training(&exp, start.as_ref(), policy, method, variant, device, &a)?;
                 if a.json {
                     println!("{}", serde_json::to_string(&r)?);
                 } else {
@@ -293,13 +316,20 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
 
 fn time_training(
     exp: &Experiment,
+    start: Option<&(hsam_train::CheckpointMeta, Vec<(String, tch::Tensor)>)>,
     policy: hsam_policy::PolicyConfig,
     method: hsam_policy::LearnedMethod,
     variant: Variant,
     device: tch::Device,
     a: &TrainBenchArgs,
 ) -> Result<TrainBench> {
-    let mut t = hsam_train::Trainer::new(exp.sim.clone(), policy, exp.train.clone(), method, 0, device)?;
+    let mut t = match start {
+        Some((meta, tensors)) => {
+            let meta = hsam_train::CheckpointMeta { policy, train: exp.train.clone(), ..meta.clone() };
+            hsam_train::Trainer::resume(&meta, tensors, device)?
+        }
+        None => hsam_train::Trainer::new(exp.sim.clone(), policy, exp.train.clone(), method, 0, device)?,
+    };
     t.iterate()?;
     if a.profile {
         t.laps = hsam_policy::Laps::enabled(device);
