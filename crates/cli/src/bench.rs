@@ -155,7 +155,7 @@ pub struct TrainBenchArgs {
     /// Also break every timed iteration into its stages (a table per method and variant).
     #[arg(long)]
     profile: bool,
-    /// Time each change alone: paper-literal, + static POI tokens, + one-step gradient, default.
+    /// Time each change alone: paper-literal, + packed slots, + static POI tokens, + one-step gradient.
     #[arg(long)]
     ladder: bool,
     /// Start every timed run from this checkpoint's weights and episodes in progress (its
@@ -173,11 +173,13 @@ pub struct TrainBenchArgs {
 enum Variant {
     /// POI tokens with history, gradients through every diffusion iteration, padded slots, fp32.
     PaperLiteral,
-    /// Paper-literal but static POI tokens (`--ladder`).
+    /// Paper-literal with packed entity slots (the same values; `--ladder`).
+    PackedSlots,
+    /// + static POI tokens (a different model; `--ladder`).
     StaticPois,
-    /// Static POI tokens and the one-step diffusion gradient, padded slots (`--ladder`).
+    /// + the one-step diffusion gradient (a different gradient; `--ladder`).
     OneStepGradient,
-    /// The config's `[policy]` as given (static POIs, one-step gradient, packed slots by default).
+    /// The config's `[policy]` as given.
     Default,
 }
 
@@ -185,6 +187,7 @@ impl Variant {
     fn name(self) -> &'static str {
         match self {
             Variant::PaperLiteral => "paper-literal",
+            Variant::PackedSlots => "+packed-slots",
             Variant::StaticPois => "+static-pois",
             Variant::OneStepGradient => "+one-step-gradient",
             Variant::Default => "default",
@@ -192,15 +195,18 @@ impl Variant {
     }
 
     fn policy(self, config: &hsam_policy::PolicyConfig) -> hsam_policy::PolicyConfig {
+        use hsam_policy::{DiffusionConfig, DiffusionGradient, EntitySlots, PoiTokens, PolicyConfig};
         let literal = config.paper_literal();
+        let packed = PolicyConfig { entity_slots: EntitySlots::Packed, ..literal.clone() };
+        let static_pois = PolicyConfig { poi_tokens: PoiTokens::Static, ..packed.clone() };
         match self {
             Variant::PaperLiteral => literal,
-            Variant::StaticPois => hsam_policy::PolicyConfig { poi_tokens: hsam_policy::PoiTokens::Static, ..literal },
-            Variant::OneStepGradient => {
-                let diffusion =
-                    hsam_policy::DiffusionConfig { gradient: hsam_policy::DiffusionGradient::OneStep, ..literal.diffusion.clone() };
-                hsam_policy::PolicyConfig { poi_tokens: hsam_policy::PoiTokens::Static, diffusion, ..literal }
-            }
+            Variant::PackedSlots => packed,
+            Variant::StaticPois => static_pois,
+            Variant::OneStepGradient => PolicyConfig {
+                diffusion: DiffusionConfig { gradient: DiffusionGradient::OneStep, ..static_pois.diffusion.clone() },
+                ..static_pois
+            },
             Variant::Default => config.clone(),
         }
     }
@@ -274,7 +280,7 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
     for &device in &devices {
         for &method in &methods {
             let variants: &[Variant] = if a.ladder {
-                &[Variant::PaperLiteral, Variant::StaticPois, Variant::OneStepGradient, Variant::Default]
+                &[Variant::PaperLiteral, Variant::PackedSlots, Variant::StaticPois, Variant::OneStepGradient]
             } else {
                 &[Variant::PaperLiteral, Variant::Default]
             };

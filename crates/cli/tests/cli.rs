@@ -316,7 +316,7 @@ fn smoke_bench_train_variants_and_profile() {
     assert!(o.status.success(), "{err}");
     let rows: Vec<serde_json::Value> = stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     let variants: Vec<&str> = rows.iter().map(|r| r["variant"].as_str().unwrap()).collect();
-    assert_eq!(variants, ["paper-literal", "+static-pois", "+one-step-gradient", "default"]);
+    assert_eq!(variants, ["paper-literal", "+packed-slots", "+static-pois", "+one-step-gradient"]);
     for r in &rows {
         assert_eq!((r["method"].as_str(), r["device"].as_str()), (Some("hyper-samarl"), Some("cpu")));
         for k in ["env_steps_per_s", "update_ms", "rollout_ms", "infer_ms"] {

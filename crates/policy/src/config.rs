@@ -81,13 +81,13 @@ pub struct PolicyConfig {
     /// Upper bound of the local log-std (−0.7: 0.50 m/s); noise beyond is clipped away by the env.
     #[serde(default = "d_log_std_max")]
     pub log_std_max: f64,
-    /// How POI tokens enter the encoder (default `static`; `history` is the paper as written).
+    /// How POI tokens enter the encoder (default `history`, the paper as written; `static` is faster).
     #[serde(default)]
     pub poi_tokens: PoiTokens,
     /// Precision of the encoder's dense layers (default `fp32`).
     #[serde(default)]
     pub precision: Precision,
-    /// Entity slots of a training minibatch (default `packed`; `padded` is the paper as written).
+    /// Entity slots of a training minibatch (default `packed`: the same values as `padded`, faster).
     #[serde(default)]
     pub entity_slots: EntitySlots,
     #[serde(default)]
@@ -105,11 +105,12 @@ pub enum PoiTokens {
     /// at the current frame only, and go through temporal and cross-modal
     /// attention as one-frame sequences. With a one-frame history this is
     /// the paper's encoder exactly; with H frames it runs 42 instead of 72
-    /// tokens at 3r5h10p.
-    #[default]
+    /// tokens at 3r5h10p, and it is a different model (not yet shown to
+    /// learn as well: see BENCHMARKS.md).
     Static,
     /// The paper as written: POI tokens repeated over every history frame,
     /// through spatial, temporal and cross-modal attention like any entity.
+    #[default]
     History,
 }
 
@@ -147,10 +148,11 @@ pub enum DiffusionGradient {
     /// Iterate without recording a graph, then recompute the last iteration
     /// from the detached previous iterate with the graph (Jacobian-free
     /// backprop, Fung et al. 2022): the forward value is the unrolled one,
-    /// the backward costs one iteration instead of k.
-    #[default]
+    /// the backward costs one iteration instead of k (a different gradient:
+    /// not yet shown to learn as well, see BENCHMARKS.md).
     OneStep,
     /// The paper as written: back-propagate through every unrolled iteration.
+    #[default]
     Unrolled,
 }
 
@@ -182,7 +184,7 @@ pub struct DiffusionConfig {
     /// At most this many iterations.
     #[serde(default = "d_kmax")]
     pub k_max: i64,
-    /// Gradient through the iterations (default `one-step`; `unrolled` is the paper as written).
+    /// Gradient through the iterations (default `unrolled`, the paper as written; `one-step` is faster).
     #[serde(default)]
     pub gradient: DiffusionGradient,
 }
