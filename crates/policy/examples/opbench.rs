@@ -1,3 +1,8 @@
+//! Micro-benchmark of the single libtorch ops the encoder is made of, at a
+//! PPO minibatch's size (800 samples x 42 tokens x d = 64), 2 threads:
+//! `scripts/with-libtorch cargo run --release -p hsam-policy --example opbench`.
+//! Shows whether the encoder is GEMM- or element-wise-bound (BENCHMARKS.md).
+
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
 fn t(name: &str, n: usize, f: &dyn Fn() -> Tensor) {
