@@ -105,8 +105,8 @@ pub enum PoiTokens {
     /// at the current frame only, and go through temporal and cross-modal
     /// attention as one-frame sequences. With a one-frame history this is
     /// the paper's encoder exactly; with H frames it runs 42 instead of 72
-    /// tokens at 3r5h10p, and it is a different model (not yet shown to
-    /// learn as well: see BENCHMARKS.md).
+    /// tokens at 3r5h10p, and it is a different model (with the one-step
+    /// gradient it learned worse at equal steps: see BENCHMARKS.md).
     Static,
     /// The paper as written: POI tokens repeated over every history frame,
     /// through spatial, temporal and cross-modal attention like any entity.
@@ -149,7 +149,7 @@ pub enum DiffusionGradient {
     /// from the detached previous iterate with the graph (Jacobian-free
     /// backprop, Fung et al. 2022): the forward value is the unrolled one,
     /// the backward costs one iteration instead of k (a different gradient:
-    /// not yet shown to learn as well, see BENCHMARKS.md).
+    /// with static POI tokens it learned worse at equal steps, see BENCHMARKS.md).
     OneStep,
     /// The paper as written: back-propagate through every unrolled iteration.
     #[default]
