@@ -35,16 +35,15 @@ const MIN_GROUP: usize = 32;
 #[derive(Debug)]
 pub struct Packed {
     pub groups: Vec<ObsBatch>,
-    /// `[B]` (int64): where row i of the input is in the groups' concatenation.
-    pub inverse: Tensor,
+    /// `[B]` (int64): where row i of the input is in the groups' concatenation
+    /// (`None`: in place, one group in input order).
+    pub inverse: Option<Tensor>,
 }
 
 impl Packed {
     /// One group holding `batch` as it is.
     pub fn whole(batch: ObsBatch) -> Self {
-        let b = batch.len();
-        let device = batch.robots.device();
-        Packed { groups: vec![batch], inverse: Tensor::arange(b, (Kind::Int64, device)) }
+        Packed { groups: vec![batch], inverse: None }
     }
 }
 
@@ -178,7 +177,7 @@ impl ObsBatch {
         for (pos, &i) in order.iter().enumerate() {
             inverse[i] = pos as i64;
         }
-        Packed { groups, inverse: Tensor::from_slice(&inverse).to_device(device) }
+        Packed { groups, inverse: Some(Tensor::from_slice(&inverse).to_device(device)) }
     }
 
     /// The float version of a bool mask.

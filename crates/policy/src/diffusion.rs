@@ -14,8 +14,8 @@
 //!
 //! iterated from G(0) = E until ‖G(k+1) − G(k)‖ / ‖G(k+1)‖ ≤ ε for every
 //! sample, or K_max iterations, with gradients through the unrolled loop
-//! (`gradient = "unrolled"`) or through the last iteration only (`"one-step"`,
-//! the default: Jacobian-free backprop of the fixed point).
+//! (`gradient = "unrolled"`, the default) or through the last iteration only
+//! (`"one-step"`: Jacobian-free backprop of the fixed point).
 //!
 //! Positivity: x^p and x^{1/p} need non-negative inputs. X⁺ = softplus(X_ST),
 //! and both MLPs end in a softplus, so every quantity raised to a power is

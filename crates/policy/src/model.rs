@@ -244,20 +244,34 @@ impl ActorCritic {
         }
     }
 
-    /// The inputs of the two actor heads: `[B, P, 2d]` (ego ; POI, per POI
-    /// slot) and `[B, d + LOCAL_FEATURES]` (ego ; explicit local features),
-    /// the scaled batch they came from, and the diffusion iterations.
-    fn head_inputs(&self, batch: &ObsBatch) -> (Tensor, Tensor, features::Scaled, i64) {
+    /// The inputs of the two actor heads, `[B, P, 2d]` and `[B, d +
+    /// LOCAL_FEATURES]`, and the scaled batch they came from (diagnostics).
+    fn head_inputs(&self, batch: &ObsBatch) -> (Tensor, Tensor, features::Scaled) {
         let x = features::scale(batch, &self.scales);
         let f = self.features(batch, &x, &mut Laps::default());
-        let (macro_in, local_in) = Self::join(&f.ego, &f.pois, &x.local);
-        (macro_in, local_in, x, f.iterations)
+        (Self::macro_input(&f.ego, &f.pois), Self::local_input(&f.ego, &x.local), x)
     }
 
-    /// `[B, P, 2d]` (ego ; POI) and `[B, d + LOCAL_FEATURES]` (ego ; local).
-    fn join(ego: &Tensor, pois: &Tensor, local: &Tensor) -> (Tensor, Tensor) {
+    /// The macro head's input `[B, P, 2d]`: (ego ; POI) per POI slot.
+    fn macro_input(ego: &Tensor, pois: &Tensor) -> Tensor {
         let ego_rep = ego.unsqueeze(1).expand([-1, pois.size()[1], -1], false);
-        (Tensor::cat(&[ego_rep, pois.shallow_clone()], -1), Tensor::cat(&[ego, local], -1))
+        Tensor::cat(&[ego_rep, pois.shallow_clone()], -1)
+    }
+
+    /// The local head's input `[B, d + LOCAL_FEATURES]`: (ego ; explicit local features).
+    fn local_input(ego: &Tensor, local: &Tensor) -> Tensor {
+        Tensor::cat(&[ego, local], -1)
+    }
+
+    /// Both heads on every row: ego `[B, d]`, POI features `[B, P, d]`,
+    /// local features and action masks `[B, P]`.
+    fn outputs(&self, ego: &Tensor, pois: &Tensor, local: &Tensor, action_mask: &Tensor, iterations: i64) -> ActorOutput {
+        ActorOutput {
+            macro_logits: self.macro_logits(&Self::macro_input(ego, pois), action_mask),
+            local_mean: self.local_mean(&Self::local_input(ego, local)),
+            local_log_std: self.actor_log_std(),
+            diffusion_iterations: iterations,
+        }
     }
 
     /// The critics' shared input: the critic input scaled, then LayerNorm'd.
@@ -275,13 +289,9 @@ impl ActorCritic {
 
     /// The actor for a batch of robot observations.
     pub fn actor(&self, batch: &ObsBatch) -> ActorOutput {
-        let (macro_in, local_in, _, iterations) = self.head_inputs(batch);
-        ActorOutput {
-            macro_logits: self.macro_logits(&macro_in, &batch.action_mask),
-            local_mean: self.local_mean(&local_in),
-            local_log_std: self.actor_log_std(),
-            diffusion_iterations: iterations,
-        }
+        let x = features::scale(batch, &self.scales);
+        let f = self.features(batch, &x, &mut Laps::default());
+        self.outputs(&f.ego, &f.pois, &x.local, &batch.action_mask, f.iterations)
     }
 
     /// `obs` as the encoder takes them: packed into groups under
@@ -310,20 +320,17 @@ impl ActorCritic {
             mask.push(batch.action_mask.shallow_clone());
             iterations = iterations.max(f.iterations);
         }
-        let rows = |parts: &[Tensor]| Tensor::cat(parts, 0).index_select(0, &packed.inverse);
+        let rows = |parts: &[Tensor]| {
+            let all = Tensor::cat(parts, 0);
+            packed.inverse.as_ref().map_or_else(|| all.shallow_clone(), |inv| all.index_select(0, inv))
+        };
         (rows(&ego), rows(&pois), rows(&local), rows(&mask), iterations)
     }
 
     /// [`ActorCritic::actor`] of a packed batch (see [`ActorCritic::pack`]).
     pub fn actor_packed(&self, packed: &Packed) -> ActorOutput {
         let (ego, pois, local, mask, iterations) = self.packed_features(packed, &mut Laps::default());
-        let (macro_in, local_in) = Self::join(&ego, &pois, &local);
-        ActorOutput {
-            macro_logits: self.macro_logits(&macro_in, &mask),
-            local_mean: self.local_mean(&local_in),
-            local_log_std: self.actor_log_std(),
-            diffusion_iterations: iterations,
-        }
+        self.outputs(&ego, &pois, &local, &mask, iterations)
     }
 
     /// The actor for a PPO minibatch: rows `[0, n_local)` are local-action
@@ -332,11 +339,9 @@ impl ActorCritic {
     pub fn actor_split(&self, packed: &Packed, n_local: i64, laps: &mut Laps) -> TrainOutput {
         let (ego, pois, local, mask, _) = self.packed_features(packed, laps);
         let n_macro = ego.size()[0] - n_local;
-        let (_, local_in) = Self::join(&ego.narrow(0, 0, n_local), &pois.narrow(0, 0, n_local), &local.narrow(0, 0, n_local));
-        let local_mean = self.local_mean(&local_in);
+        let local_mean = self.local_mean(&Self::local_input(&ego.narrow(0, 0, n_local), &local.narrow(0, 0, n_local)));
         let macro_logits = (n_macro > 0).then(|| {
-            let (macro_in, _) =
-                Self::join(&ego.narrow(0, n_local, n_macro), &pois.narrow(0, n_local, n_macro), &local.narrow(0, n_local, n_macro));
+            let macro_in = Self::macro_input(&ego.narrow(0, n_local, n_macro), &pois.narrow(0, n_local, n_macro));
             self.macro_logits(&macro_in, &mask.narrow(0, n_local, n_macro))
         });
         laps.lap("heads");
@@ -347,7 +352,7 @@ impl ActorCritic {
     /// `state` (`[B, S + R]`); no gradient.
     pub fn diagnostics(&self, batch: &ObsBatch, state: &Tensor) -> Diagnostics {
         tch::no_grad(|| {
-            let (macro_in, local_in, x, _) = self.head_inputs(batch);
+            let (macro_in, local_in, x) = self.head_inputs(batch);
             let critic_in = self.critic_features(state);
             let (encoder_saturation, ego_attention_entropy) = match &self.encoder {
                 Encoder::Mlp { mlp, .. } => (mlp.saturation(&mlp_input(batch, &x)), f64::NAN),

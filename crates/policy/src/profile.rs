@@ -27,10 +27,6 @@ impl Laps {
         Self { enabled: true, cuda, ..Self::default() }
     }
 
-    pub fn is_enabled(&self) -> bool {
-        self.enabled
-    }
-
     /// Starts timing from now (the time before is not counted).
     pub fn start(&mut self) {
         if self.enabled {
