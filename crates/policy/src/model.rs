@@ -33,7 +33,8 @@ const ACTOR_GAIN: f64 = 0.01;
 /// Batches smaller than this are not packed (measured: at the rollout's 24
 /// rows packing doubled the inference time; PPO minibatches have ~800).
 pub const PACK_MIN_ROWS: usize = 256;
-const MASKED_LOGIT: f64 = -1e9;
+/// The logit of an illegal macro-action (never sampled, probability 0).
+pub const MASKED_LOGIT: f64 = -1e9;
 
 /// Hidden → hidden → out MLP with tanh activations (on-policy MAPPO style).
 /// The first layer has gain 1/√2 (its inputs have unit variance at most, so

@@ -36,13 +36,29 @@ pub struct SimConfig {
     pub decisions: DecisionConfig,
 }
 
-/// When a robot that still has an unvisited target gets a decision step
-/// (it may keep its target or take another). By default neither trigger is
-/// on, so a robot is asked only at the start and when its target is visited.
-/// Not yet enabled in the shipped configs: no measurement has chosen values.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+/// How robots choose targets (macro-actions).
+///
+/// `exclusive_targets` (default on): a POI is the target of at most one
+/// robot, so allocating a POI assigns it; another robot's target is masked
+/// out of a robot's macro-action mask, and robots deciding on the same step
+/// choose in index order, each with the earlier ones' choices masked. Off,
+/// any unvisited POI is legal, and robots may head for the same POI (the
+/// loser then decides again when the other visits it). Measured on an
+/// MLP-SAMARL policy trained without it: two robots shared a target on 73 %
+/// of steps, and 29 of 34 robot-robot collisions were between robots
+/// heading for the same POI (README, "Exclusive targets").
+///
+/// Reallocation: when a robot that still has an unvisited target gets a
+/// decision step (it may keep its target or take another). By default
+/// neither trigger is on, so a robot is asked only at the start and when its
+/// target is visited. Not yet enabled in the shipped configs: no
+/// measurement has chosen values.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DecisionConfig {
+    /// A POI is the target of at most one robot (see above).
+    #[serde(default = "d_exclusive")]
+    pub exclusive_targets: bool,
     /// A decision when a pedestrian comes within this distance (m, centre
     /// to POI) of the robot's target, on the step it enters; absent: never.
     #[serde(default)]
@@ -50,6 +66,16 @@ pub struct DecisionConfig {
     /// A decision every this many seconds (rounded to whole steps); absent: never.
     #[serde(default)]
     pub interval: Option<f64>,
+}
+
+fn d_exclusive() -> bool {
+    true
+}
+
+impl Default for DecisionConfig {
+    fn default() -> Self {
+        Self { exclusive_targets: d_exclusive(), pedestrian_near_target: None, interval: None }
+    }
 }
 
 /// What happens after a collision.

@@ -543,6 +543,10 @@ impl Env {
                 Some(t) if !robot.needs_decision => return bad(i, format!("target {t} given but the robot needs no decision")),
                 Some(t) if t >= self.pois.len() => return bad(i, format!("target {t} out of range (0..{})", self.pois.len())),
                 Some(t) if self.pois[t].visited_by.is_some() => return bad(i, format!("target {t} is already visited")),
+                // Robots deciding on the same step choose in index order.
+                Some(t) if self.claimed(i, t, &action.targets, i) => {
+                    return bad(i, format!("target {t} is another robot's target (sim.decisions.exclusive_targets)"));
+                }
                 _ => {}
             }
         }
@@ -724,6 +728,25 @@ impl Env {
     }
     pub fn unvisited(&self) -> impl Iterator<Item = usize> + '_ {
         self.pois.iter().enumerate().filter(|(_, p)| p.visited_by.is_none()).map(|(i, _)| i)
+    }
+    /// Whether robot `robot` may take POI `poi` as its target this step: the
+    /// POI exists and is unvisited, and under `decisions.exclusive_targets`
+    /// no other robot has it, counting the targets already set in `action`
+    /// (robots that decided earlier on this step).
+    pub fn may_target(&self, robot: usize, poi: usize, action: &Action) -> bool {
+        self.pois.get(poi).is_some_and(|p| p.visited_by.is_none()) && !self.claimed(robot, poi, &action.targets, self.robots.len())
+    }
+
+    /// Whether `poi` is another robot's target under exclusive targets: a new
+    /// target in `decided` of a robot before `upto`, else a current one.
+    fn claimed(&self, robot: usize, poi: usize, decided: &[Option<usize>], upto: usize) -> bool {
+        self.cfg.decisions.exclusive_targets
+            && (0..self.robots.len())
+                .any(|j| j != robot && decided.get(j).copied().flatten().filter(|_| j < upto).or(self.robots[j].target) == Some(poi))
+    }
+    /// The POIs robot `robot` may take as its target this step (see [`Env::may_target`]).
+    pub fn legal_targets<'a>(&'a self, robot: usize, action: &'a Action) -> impl Iterator<Item = usize> + 'a {
+        (0..self.pois.len()).filter(move |&k| self.may_target(robot, k, action))
     }
 }
 

@@ -71,7 +71,8 @@ pub struct Observation {
     pub pois: Vec<f32>,
     /// `[poi_capacity]`: present (not padding).
     pub poi_mask: Vec<bool>,
-    /// `[poi_capacity]`: legal macro-actions (present and unvisited).
+    /// `[poi_capacity]`: legal macro-actions (present and unvisited; under
+    /// `sim.decisions.exclusive_targets` also not another robot's target).
     pub action_mask: Vec<bool>,
     /// Whether this robot must choose a new target now.
     pub needs_decision: bool,
@@ -154,6 +155,7 @@ pub fn observe_into(env: &Env, layout: &ObsLayout, me: usize, obs: &mut Observat
     obs.poi_mask.fill(false);
     obs.action_mask.fill(false);
     let my_target = robots[me].target;
+    let exclusive = cfg.decisions.exclusive_targets;
     for (k, poi) in pois.iter().enumerate() {
         let rel = poi.position - origin;
         let others = robots.iter().enumerate().any(|(j, r)| j != me && r.target == Some(k));
@@ -166,7 +168,7 @@ pub fn observe_into(env: &Env, layout: &ObsLayout, me: usize, obs: &mut Observat
             f32::from(others),
         ]);
         obs.poi_mask[k] = true;
-        obs.action_mask[k] = poi.visited_by.is_none();
+        obs.action_mask[k] = poi.visited_by.is_none() && !(exclusive && others);
     }
     obs.needs_decision = robots[me].needs_decision;
 }

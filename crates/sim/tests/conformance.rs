@@ -70,7 +70,9 @@ fn check_obs(env: &Env, layout: &ObsLayout, o: &Observation, me: usize) {
     }
     for (k, p) in env.pois().iter().enumerate() {
         assert!(o.poi_mask[k]);
-        assert_eq!(o.action_mask[k], p.visited_by.is_none());
+        assert_eq!(o.action_mask[k], env.may_target(me, k, &Action::zeros(env.robots().len())));
+        let others = env.robots().iter().enumerate().any(|(j, r)| j != me && r.target == Some(k));
+        assert_eq!(o.action_mask[k], p.visited_by.is_none() && !(cfg.decisions.exclusive_targets && others));
         assert_eq!(o.pois[k * POI_FEATURES + 2], f32::from(p.visited_by.is_some()));
     }
     assert_eq!(o.needs_decision, env.robots()[me].needs_decision);

@@ -56,7 +56,8 @@ fn without_triggers_a_robot_with_a_target_is_never_asked_again() {
 
 #[test]
 fn a_pedestrian_coming_near_the_target_triggers_one_decision() {
-    let (steps, targets) = decision_steps(DecisionConfig { pedestrian_near_target: Some(2.0), interval: None });
+    let (steps, targets) =
+        decision_steps(DecisionConfig { pedestrian_near_target: Some(2.0), interval: None, ..DecisionConfig::default() });
     // The pedestrian is 6 m away at 1 m/s: within 2 m after 4 s (step 16), and stays near
     // until it is 2 m past the POI (step 32); the trigger is the entering step only.
     assert_eq!(steps, vec![16], "{steps:?}");
@@ -66,7 +67,7 @@ fn a_pedestrian_coming_near_the_target_triggers_one_decision() {
 
 #[test]
 fn an_interval_triggers_decisions_every_interval() {
-    let (steps, _) = decision_steps(DecisionConfig { pedestrian_near_target: None, interval: Some(2.5) });
+    let (steps, _) = decision_steps(DecisionConfig { pedestrian_near_target: None, interval: Some(2.5), ..DecisionConfig::default() });
     let expect: Vec<u32> = (1..=7).map(|k| 10 * k).collect();
     assert_eq!(steps, expect);
 }
@@ -74,12 +75,70 @@ fn an_interval_triggers_decisions_every_interval() {
 #[test]
 fn bad_trigger_values_are_refused_with_the_field_named() {
     for (d, field) in [
-        (DecisionConfig { pedestrian_near_target: Some(-1.0), interval: None }, "decisions.pedestrian_near_target"),
-        (DecisionConfig { pedestrian_near_target: None, interval: Some(0.1) }, "decisions.interval"),
+        (
+            DecisionConfig { pedestrian_near_target: Some(-1.0), interval: None, ..DecisionConfig::default() },
+            "decisions.pedestrian_near_target",
+        ),
+        (DecisionConfig { pedestrian_near_target: None, interval: Some(0.1), ..DecisionConfig::default() }, "decisions.interval"),
     ] {
         let mut cfg = config(DecisionConfig::default());
         cfg.decisions = d;
         let e = cfg.validate().unwrap_err().to_string();
         assert!(e.contains(field), "{e}");
     }
+}
+
+/// Two robots at the origin, POIs at (10, 0) and (-10, 0).
+fn two_robots(exclusive: bool) -> Env {
+    let mut cfg = config(DecisionConfig { exclusive_targets: exclusive, ..DecisionConfig::default() });
+    cfg.robots.count = 2;
+    cfg.humans.count = 0;
+    let sc = Scenario {
+        robots: vec![DVec2::new(0.0, 1.0), DVec2::new(0.0, -1.0)],
+        humans: vec![],
+        pois: vec![DVec2::new(10.0, 0.0), DVec2::new(-10.0, 0.0)],
+    };
+    Env::from_scenario(cfg, &sc, 0).unwrap()
+}
+
+#[test]
+fn exclusive_targets_mask_and_refuse_another_robots_target() {
+    let layout = hsam_sim::obs::ObsLayout::new(two_robots(true).config());
+    let mut obs = hsam_sim::obs::Observation::new(&layout);
+    // Deciding on the same step: the second robot may not take the first one's choice.
+    let env = two_robots(true);
+    let mut a = Action::zeros(2);
+    a.targets[0] = Some(0);
+    assert!(!env.may_target(1, 0, &a) && env.may_target(1, 1, &a));
+    assert_eq!(env.legal_targets(1, &a).collect::<Vec<_>>(), vec![1]);
+    a.targets[1] = Some(0);
+    let err = two_robots(true).step(&a).unwrap_err().to_string();
+    assert!(err.contains("robot 1") && err.contains("exclusive_targets"), "{err}");
+    // A target taken earlier: masked in the other robot's observation, refused in its action.
+    let mut env = two_robots(true);
+    let mut a = Action::zeros(2);
+    a.targets[0] = Some(0);
+    env.step(&a).unwrap();
+    assert!(env.robots()[1].needs_decision);
+    hsam_sim::obs::observe_into(&env, &layout, 1, &mut obs);
+    assert_eq!(obs.action_mask[..2], [false, true]);
+    let mut b = Action::zeros(2);
+    b.targets[1] = Some(0);
+    assert!(env.step(&b).is_err());
+    b.targets[1] = Some(1);
+    env.step(&b).unwrap();
+    assert_eq!(env.robots()[1].target, Some(1));
+}
+
+#[test]
+fn without_exclusive_targets_robots_may_share_one() {
+    let mut env = two_robots(false);
+    let mut a = Action::zeros(2);
+    a.targets = vec![Some(0), Some(0)];
+    env.step(&a).unwrap();
+    assert_eq!((env.robots()[0].target, env.robots()[1].target), (Some(0), Some(0)));
+    let layout = hsam_sim::obs::ObsLayout::new(env.config());
+    let mut obs = hsam_sim::obs::Observation::new(&layout);
+    hsam_sim::obs::observe_into(&env, &layout, 1, &mut obs);
+    assert_eq!(obs.action_mask[..2], [true, true]);
 }

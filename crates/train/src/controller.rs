@@ -4,6 +4,7 @@
 use hsam_baselines::Allocator;
 use hsam_eval::BatchController;
 use hsam_policy::ActorCritic;
+use hsam_policy::model::MASKED_LOGIT;
 use hsam_sim::obs::{self, Observation};
 use hsam_sim::{Action, Controller, ControllerError, DVec2, Env};
 use rand::{RngExt, SeedableRng};
@@ -33,6 +34,16 @@ pub fn sample_categorical(logits: &[f32], rng: &mut ChaCha8Rng) -> usize {
         u -= wi;
     }
     w.iter().rposition(|&x| x > 0.0).unwrap_or(0)
+}
+
+/// Robot `robot`'s macro-action logits at a decision step with every POI it
+/// may not take masked ([`Env::may_target`]: under exclusive targets also
+/// the POIs robots before it chose on this step, already in `action`);
+/// `None` when no POI is legal (the robot waits and decides again next step).
+pub fn legal_logits(env: &Env, robot: usize, action: &Action, logits: &[f32]) -> Option<Vec<f32>> {
+    let row: Vec<f32> =
+        logits.iter().enumerate().map(|(k, &l)| if env.may_target(robot, k, action) { l } else { MASKED_LOGIT as f32 }).collect();
+    (0..logits.len()).any(|k| env.may_target(robot, k, action)).then_some(row)
 }
 
 /// Index of the largest logit (lowest index on ties).
@@ -115,10 +126,10 @@ impl BatchController for LearnedController<'_> {
                 Some(a) => a.assign(env, &mut action.targets),
                 None => {
                     for i in env.needs_decision().collect::<Vec<_>>() {
-                        let row = &logits[(first + i) * p..(first + i + 1) * p];
+                        let Some(row) = legal_logits(env, i, action, &logits[(first + i) * p..(first + i + 1) * p]) else { continue };
                         action.targets[i] = Some(match self.mode {
-                            ActionMode::Deterministic => argmax(row),
-                            ActionMode::Stochastic => sample_categorical(row, &mut ep.rng),
+                            ActionMode::Deterministic => argmax(&row),
+                            ActionMode::Stochastic => sample_categorical(&row, &mut ep.rng),
                         });
                     }
                 }

@@ -83,9 +83,16 @@ pub fn collect(
             action.clear(n);
             ctrl.act(&env, &mut action).map_err(|e| TrainError::Checkpoint(format!("demonstrator {}: {e}", method.name())))?;
             let views = observations(&env, &layout).into_iter().zip(critic_inputs(&env, &layout));
-            for (i, (robot_steps, (o, c))) in steps.iter_mut().zip(views).enumerate() {
+            for (i, (robot_steps, (mut o, c))) in steps.iter_mut().zip(views).enumerate() {
                 let v = action.velocities[i].clamp_length_max(v_max);
                 let target = if o.needs_decision { action.targets[i].map(|t| t as i64) } else { None };
+                if target.is_some() {
+                    // The other robots' targets after this step (exclusive targets): the
+                    // demonstrator's choice is legal under this mask (the env checked it).
+                    for (k, legal) in o.action_mask.iter_mut().enumerate() {
+                        *legal = env.may_target(i, k, &action);
+                    }
+                }
                 robot_steps.push(DemoStep { obs: o, critic: c, velocity: [v.x as f32, v.y as f32], target, ret: 0.0 });
             }
             let outcome = env.step(&action)?;

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
-use crate::controller::{normal, sample_categorical};
+use crate::controller::{legal_logits, normal, sample_categorical};
 use crate::gae::End;
 use crate::trainer::{TrainError, Trainer, episode_end};
 
@@ -217,14 +217,22 @@ impl Trainer {
                     let k = e * n + i;
                     let (o, c) = (observations.next().unwrap_or_default(), critics.next().unwrap_or_default());
                     // Macro-action at a decision step.
-                    if slot.rta.is_none() && slot.env.robots()[i].needs_decision {
-                        let row = &logits[k * p..(k + 1) * p];
-                        let a = sample_categorical(row, &mut self.rng);
+                    // Robots decide in index order, each with the earlier ones' choices
+                    // masked (exclusive targets); the sample keeps the mask it was drawn under.
+                    let row = (slot.rta.is_none() && slot.env.robots()[i].needs_decision)
+                        .then(|| legal_logits(&slot.env, i, &action, &logits[k * p..(k + 1) * p]))
+                        .flatten();
+                    if let Some(row) = row {
+                        let a = sample_categorical(&row, &mut self.rng);
                         let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
                         let lse = max + row.iter().map(|&l| (l - max).exp()).sum::<f32>().ln();
+                        let mut decided = o.clone();
+                        for (k, legal) in decided.action_mask.iter_mut().enumerate() {
+                            *legal = slot.env.may_target(i, k, &action);
+                        }
                         action.targets[i] = Some(a);
                         let sample = MacroSample {
-                            obs: o.clone(),
+                            obs: decided,
                             critic: c.clone(),
                             action: a as i64,
                             logprob: row[a] - lse,

@@ -380,23 +380,28 @@ pub struct CheckpointMeta {
 }
 
 /// Current checkpoint format. Format 3 added `policy.poi_tokens`,
-/// `policy.precision` and `policy.diffusion.gradient` (same weights).
-pub const CHECKPOINT_FORMAT: u32 = 3;
+/// `policy.precision` and `policy.diffusion.gradient` (same weights); format
+/// 4 `sim.decisions.exclusive_targets`.
+pub const CHECKPOINT_FORMAT: u32 = 4;
 
 impl CheckpointMeta {
-    /// The metadata in the current format. Format 2 had no POI-token,
-    /// precision or diffusion-gradient choice: it computed POI tokens with
-    /// history, unrolled gradients and fp32, so those are set (the new
-    /// fields' defaults would silently change what its weights compute).
+    /// The metadata in the current format, keeping what older formats
+    /// computed (the new fields' defaults would silently change what their
+    /// weights do): format 2 had no POI-token, precision or
+    /// diffusion-gradient choice (POI tokens with history, unrolled
+    /// gradients, fp32); formats 2 and 3 let robots share a target.
     pub fn upgraded(&self) -> Result<CheckpointMeta, TrainError> {
         let mut meta = self.clone();
         match meta.format {
             CHECKPOINT_FORMAT => {}
-            2 => {
-                meta.policy = meta.policy.paper_literal();
+            2 | 3 => {
+                if meta.format == 2 {
+                    meta.policy = meta.policy.paper_literal();
+                }
+                meta.sim.decisions.exclusive_targets = false;
                 meta.format = CHECKPOINT_FORMAT;
             }
-            f => return Err(TrainError::Checkpoint(format!("format {f} is not supported (expected 2 or {CHECKPOINT_FORMAT})"))),
+            f => return Err(TrainError::Checkpoint(format!("format {f} is not supported (expected 2 to {CHECKPOINT_FORMAT})"))),
         }
         Ok(meta)
     }

@@ -144,16 +144,24 @@ fn a_nan_stops_training_naming_the_iteration() {
 }
 
 /// A format-2 checkpoint (before the POI-token / gradient / precision
-/// choices) loads as the computation it was trained with; unknown formats
-/// are refused with the format named.
+/// choices) loads as the computation it was trained with, formats 2 and 3
+/// with the shared targets they were trained with; the current format as
+/// saved; unknown formats are refused with the format named.
 #[test]
 fn older_checkpoints_keep_the_computation_they_were_trained_with() {
     let t = trainer(LearnedMethod::HyperSamarl, 1);
+    assert!(t.sim.decisions.exclusive_targets);
     let mut meta = t.checkpoint_meta();
+    assert_eq!(LoadedPolicy::new(meta.clone(), &t.tensors(), Device::Cpu).unwrap().meta, meta);
     meta.format = 2;
     let loaded = LoadedPolicy::new(meta.clone(), &t.tensors(), Device::Cpu).unwrap();
     assert_eq!(loaded.meta.policy, t.policy.paper_literal());
     assert_eq!(loaded.meta.format, hsam_train::CHECKPOINT_FORMAT);
+    assert!(!loaded.meta.sim.decisions.exclusive_targets);
+    meta.format = 3;
+    let loaded = LoadedPolicy::new(meta.clone(), &t.tensors(), Device::Cpu).unwrap();
+    assert_eq!(loaded.meta.policy, t.policy);
+    assert!(!loaded.meta.sim.decisions.exclusive_targets);
     meta.format = 1;
     let err = LoadedPolicy::new(meta, &t.tensors(), Device::Cpu).err().unwrap().to_string();
     assert!(err.contains("format 1"), "{err}");
@@ -174,4 +182,35 @@ fn parallel_env_steps_do_not_change_the_run() {
         })
     };
     assert_eq!(run(1), run(2));
+}
+
+/// Under exclusive targets the learned allocators never give two robots the
+/// same unvisited POI, over whole episodes, sampled or greedy (the env would
+/// refuse such an action); without it they play on the same scenarios.
+#[test]
+fn learned_allocation_keeps_targets_exclusive() {
+    use hsam_train::{ActionMode, LearnedController};
+    for method in [LearnedMethod::HyperSamarl, LearnedMethod::MlpSamarl] {
+        let mut cfg = sim(6);
+        cfg.robots.count = 3;
+        let (p, t) = small();
+        let tr = Trainer::new(cfg.clone(), p, t, method, 2, Device::Cpu).unwrap();
+        for mode in [ActionMode::Deterministic, ActionMode::Stochastic] {
+            for seed in 0..4 {
+                let mut c = LearnedController::new(&tr.net, mode, Device::Cpu);
+                let (_, traj) = hsam_eval::record_episode(&cfg, &mut c, seed).unwrap();
+                for f in &traj.frames {
+                    let live: Vec<usize> = f.targets.iter().flatten().copied().filter(|&t| !f.visited[t]).collect();
+                    let mut unique = live.clone();
+                    unique.sort_unstable();
+                    unique.dedup();
+                    assert_eq!(unique.len(), live.len(), "{method:?} {mode:?} seed {seed} at t = {}: {:?}", f.time, f.targets);
+                }
+                let mut shared = cfg.clone();
+                shared.decisions.exclusive_targets = false;
+                let mut c = LearnedController::new(&tr.net, mode, Device::Cpu);
+                hsam_eval::record_episode(&shared, &mut c, seed).unwrap();
+            }
+        }
+    }
 }

@@ -38,9 +38,11 @@ impl RandomActions {
     pub fn act(&mut self, env: &Env, action: &mut Action) {
         let n = env.robots().len();
         action.clear(n);
-        let left: Vec<usize> = env.unvisited().collect();
         for i in env.needs_decision().collect::<Vec<_>>() {
-            action.targets[i] = Some(left[self.rng.random_range(0..left.len())]);
+            let legal: Vec<usize> = env.legal_targets(i, action).collect();
+            if !legal.is_empty() {
+                action.targets[i] = Some(legal[self.rng.random_range(0..legal.len())]);
+            }
         }
         let v = env.config().robots.v_pref * 1.2;
         for i in 0..n {
