@@ -12,7 +12,9 @@ pub struct TrainConfig {
     /// Environment steps to train for, summed over parallel envs (paper: 1e7).
     #[serde(default = "d_total")]
     pub total_steps: u64,
-    /// Parallel environments per rollout.
+    /// Parallel environments per rollout. 32 (× 128 steps: ~8–14 episodes end
+    /// per update on 3r5h10p) learned better than 8 and 64 at equal env steps
+    /// on the validation split (results/recipe/README.md).
     #[serde(default = "d_envs")]
     pub num_envs: usize,
     /// Steps per environment per rollout.
@@ -79,7 +81,7 @@ fn d_total() -> u64 {
     10_000_000
 }
 fn d_envs() -> usize {
-    8
+    32
 }
 fn d_steps() -> usize {
     128
