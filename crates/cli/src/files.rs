@@ -97,15 +97,25 @@ pub fn checkpoint_paths(dir: &Path) -> (PathBuf, PathBuf) {
     (dir.join("checkpoint.safetensors"), dir.join("checkpoint.json"))
 }
 
-/// Writes a checkpoint atomically: tensors first, then the metadata that
-/// points at them (each through a temporary file and a rename).
+/// SHA-256 of `bytes` as lowercase hex.
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Writes a checkpoint: the tensors through a temporary file and a rename,
+/// then the metadata (also renamed into place) with the tensors' SHA-256,
+/// which [`read_checkpoint`] checks: a kill between the two renames leaves
+/// a pair that is refused, never one that loads wrongly.
 pub fn write_checkpoint(dir: &Path, meta: &CheckpointMeta, tensors: &[(String, tch::Tensor)]) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create directory {}", dir.display()))?;
     let (weights, json) = checkpoint_paths(dir);
     let tmp = dir.join(format!(".checkpoint.{}.tmp.safetensors", std::process::id()));
     tch::Tensor::write_safetensors(tensors, &tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+    let bytes = std::fs::read(&tmp).with_context(|| format!("cannot read back {}", tmp.display()))?;
+    let meta = CheckpointMeta { weights_sha256: Some(sha256_hex(&bytes)), ..meta.clone() };
     std::fs::rename(&tmp, &weights).with_context(|| format!("cannot move {} to {}", tmp.display(), weights.display()))?;
-    write_atomic(&json, serde_json::to_string_pretty(meta)?.as_bytes())
+    write_atomic(&json, serde_json::to_string_pretty(&meta)?.as_bytes())
 }
 
 /// Reads a checkpoint's metadata (`DIR/checkpoint.json`); errors name the file.
@@ -115,13 +125,92 @@ pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta> {
     serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: not valid checkpoint metadata: {e}", json.display()))
 }
 
-/// Reads a checkpoint; errors name the file and what is wrong with it.
+/// Reads a checkpoint; errors name the file and what is wrong with it,
+/// including tensors that are not the ones the metadata was saved with.
 pub fn read_checkpoint(dir: &Path) -> Result<(CheckpointMeta, Vec<(String, tch::Tensor)>)> {
     let meta = read_checkpoint_meta(dir)?;
-    let (weights, _) = checkpoint_paths(dir);
+    let (weights, json) = checkpoint_paths(dir);
+    let bytes = std::fs::read(&weights).with_context(|| format!("cannot read checkpoint tensors {}", weights.display()))?;
+    if let Some(expected) = &meta.weights_sha256 {
+        let got = sha256_hex(&bytes);
+        if &got != expected {
+            bail!(
+                "{}: SHA-256 {got} is not the {expected} that {} was saved with (a save interrupted between the two files?); \
+                 restore both files from one save",
+                weights.display(),
+                json.display()
+            );
+        }
+    }
     let tensors = tch::Tensor::read_safetensors(&weights)
         .map_err(|e| anyhow::anyhow!("{}: not a readable safetensors file: {e}", weights.display()))?;
     Ok((meta, tensors))
+}
+
+/// `DIR/train.lock`, holding the pid of the `hsam train` that writes DIR.
+/// A second `hsam train` into DIR is refused while that process lives; a
+/// lock left by a process that died (a kill) is taken over, and the
+/// temporary files such a process may have left are removed. The lock goes
+/// when the holder drops it.
+pub struct RunLock {
+    path: PathBuf,
+}
+
+impl RunLock {
+    pub fn acquire(dir: &Path) -> Result<Self> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create directory {}", dir.display()))?;
+        let path = dir.join("train.lock");
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
+                Ok(mut f) => {
+                    use std::io::Write;
+                    write!(f, "{}", std::process::id()).with_context(|| format!("cannot write {}", path.display()))?;
+                    remove_stale_temporaries(dir)?;
+                    return Ok(Self { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let holder = std::fs::read_to_string(&path).ok().and_then(|t| t.trim().parse::<i32>().ok());
+                    if let Some(pid) = holder.filter(|&pid| process_alive(pid)) {
+                        bail!(
+                            "{}: run directory in use by another hsam train (pid {pid}); wait for it to finish or stop it",
+                            dir.display()
+                        );
+                    }
+                    // Left by a process that is gone: take it over.
+                    std::fs::remove_file(&path).with_context(|| format!("cannot remove the stale lock {}", path.display()))?;
+                }
+                Err(e) => return Err(e).with_context(|| format!("cannot create {}", path.display())),
+            }
+        }
+        bail!("{}: could not take the run directory's lock", path.display())
+    }
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        // Best effort: a lock that cannot be removed is taken over later (its pid is gone).
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Whether a process with this pid exists (signal 0 checks without sending).
+fn process_alive(pid: i32) -> bool {
+    // SAFETY: kill with signal 0 only checks for the process; it has no other effect.
+    pid > 0 && (unsafe { libc::kill(pid, 0) } == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM))
+}
+
+/// Removes the temporary files of interrupted atomic writes (`.NAME.PID.tmp`,
+/// `.checkpoint.PID.tmp.safetensors`) from a run directory whose lock this
+/// process holds.
+fn remove_stale_temporaries(dir: &Path) -> Result<()> {
+    for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
+        let path = entry.with_context(|| format!("cannot list {}", dir.display()))?.path();
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if name.starts_with('.') && (name.ends_with(".tmp") || name.ends_with(".tmp.safetensors")) && path.is_file() {
+            std::fs::remove_file(&path).with_context(|| format!("cannot remove the stale temporary file {}", path.display()))?;
+        }
+    }
+    Ok(())
 }
 
 /// A trained policy from a run directory, for inference on the CPU.

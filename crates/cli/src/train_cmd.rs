@@ -12,7 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tch::Device;
 
-use crate::files::{Experiment, read_checkpoint, read_checkpoint_meta, write_atomic, write_checkpoint};
+use crate::files::{Experiment, RunLock, read_checkpoint, read_checkpoint_meta, write_atomic, write_checkpoint};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum DeviceArg {
@@ -226,6 +226,8 @@ pub fn validate(t: &Trainer, episodes: usize) -> Result<Summary> {
 
 pub fn train(a: TrainArgs) -> Result<()> {
     let device = a.device.device()?;
+    // One writer per run directory, from before the (possibly long) warm start on.
+    let _lock = a.resume.as_ref().or(a.out.as_ref()).map(|dir| RunLock::acquire(dir)).transpose()?;
     let (mut t, out) = match &a.resume {
         Some(dir) => {
             let (meta, tensors) = read_checkpoint(dir)?;

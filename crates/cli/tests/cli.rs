@@ -54,6 +54,17 @@ fn negative_and_zero_radius() {
     bad_config(&GOOD.replace("[sim.humans]\ncount = 2", "[sim.humans]\ncount = 2\nradius = 0.0"), &["sim.humans.radius", "> 0"]);
 }
 
+/// Sizes that can only be mistakes are refused by validation, before any
+/// work (a history of 1e8 frames used to pass check-config and eval and
+/// then panic inside libtorch at train).
+#[test]
+fn absurd_sizes() {
+    bad_config(&format!("{GOOD}\n[sim.observation]\nhistory = 100000000\n"), &["sim.observation.history", "at most 64"]);
+    bad_config(&GOOD.replace("[sim.pois]\ncount = ", "[sim.pois]\ncount = 1000000"), &["sim.pois.count", "at most 10000"]);
+    bad_config(&format!("{GOOD}\n[policy]\nd_model = 1000000\n"), &["policy.d_model", "16384"]);
+    bad_config(&format!("{GOOD}\n[train]\nnum_envs = 100000\n"), &["train.num_envs", "bound 4096"]);
+}
+
 #[test]
 fn zero_robots() {
     bad_config(&GOOD.replace("count = 2\nstart_ring_radius", "count = 0\nstart_ring_radius"), &["sim.robots.count", "at least 1"]);
@@ -204,6 +215,50 @@ fn smoke_train_resume_eval_render_plot() {
     let o = hsam(&["eval", "--checkpoint", r, "--config", "configs/3r5h10p.toml", "--episodes", "1"]);
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("slots") && !err.contains("panicked"), "{err}");
+}
+
+/// A save interrupted between its two files leaves a pair that is refused
+/// (the weights' SHA-256 is in the metadata); a second `hsam train` into a
+/// run directory whose writer lives is refused; a lock and temporary files
+/// left by a dead writer are cleaned up; no lock outlives a run.
+#[test]
+fn interrupted_saves_and_second_writers_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("tiny-train.toml");
+    std::fs::write(&cfg, format!("{GOOD}{SMALL_TRAIN}")).unwrap();
+    let run = dir.path().join("run");
+    let (c, r) = (cfg.to_str().unwrap(), run.to_str().unwrap());
+    let o = hsam(&["train", "--quiet", "--config", c, "--method", "mlp-samarl", "--steps", "32", "--out", r]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    assert!(!run.join("train.lock").exists());
+    let old_weights = std::fs::read(run.join("checkpoint.safetensors")).unwrap();
+
+    // A live writer (this test process) holds the directory.
+    std::fs::write(run.join("train.lock"), std::process::id().to_string()).unwrap();
+    let o = hsam(&["train", "--quiet", "--resume", r, "--steps", "64"]);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("in use") && err.contains(&std::process::id().to_string()), "{err}");
+
+    // A writer that died: its lock and temporary files go, the run continues.
+    let mut gone = std::process::Command::new("true").spawn().unwrap();
+    gone.wait().unwrap();
+    std::fs::write(run.join("train.lock"), gone.id().to_string()).unwrap();
+    let stale = run.join(".checkpoint.4194999.tmp.safetensors");
+    std::fs::write(&stale, b"half a save").unwrap();
+    let o = hsam(&["train", "--quiet", "--resume", r, "--steps", "64"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    assert!(!stale.exists() && !run.join("train.lock").exists());
+
+    // New metadata with the weights of the save before: refused, both files named.
+    std::fs::write(run.join("checkpoint.safetensors"), &old_weights).unwrap();
+    for args in [vec!["eval", "--quiet", "--checkpoint", r, "--episodes", "1"], vec!["train", "--quiet", "--resume", r, "--steps", "96"]] {
+        let o = hsam(&args);
+        let err = text(&o).1;
+        assert!(
+            !o.status.success() && err.contains("SHA-256") && err.contains("checkpoint.json") && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
+    }
 }
 
 #[test]

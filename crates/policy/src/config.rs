@@ -2,6 +2,12 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Upper bounds of network sizes that can only be mistakes.
+const MAX_WIDTH: i64 = 16_384;
+const MAX_LAYERS: i64 = 64;
+const MAX_NEIGHBOURS: i64 = 64;
+const MAX_DIFFUSION_ITERATIONS: i64 = 1000;
+
 /// The learned methods of the paper's ablation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -288,12 +294,23 @@ impl PolicyConfig {
         }
     }
 
+    /// Checks every range, with upper bounds on sizes that can only be
+    /// mistakes; the error names the field.
     pub fn validate(&self) -> Result<(), PolicyConfigError> {
         let e = |field, expected, got: &dyn std::fmt::Display| Err(PolicyConfigError { field, expected, got: got.to_string() });
         for (f, v) in [("d_model", self.d_model), ("heads", self.heads), ("ffn", self.ffn), ("hidden", self.hidden)] {
-            if v < 1 {
-                return e(f, "at least 1", &v);
+            if !(1..=MAX_WIDTH).contains(&v) {
+                return e(f, "a width from 1 to 16384", &v);
             }
+        }
+        if self.spatial_layers > MAX_LAYERS || self.temporal_layers > MAX_LAYERS {
+            return e("spatial_layers", "at most 64 layers each (spatial, temporal)", &self.spatial_layers.max(self.temporal_layers));
+        }
+        if self.hypergraph.k > MAX_NEIGHBOURS {
+            return e("hypergraph.k", "at most 64 neighbours", &self.hypergraph.k);
+        }
+        if self.diffusion.k_max > MAX_DIFFUSION_ITERATIONS {
+            return e("diffusion.k_max", "at most 1000 iterations", &self.diffusion.k_max);
         }
         if self.d_model % self.heads != 0 {
             return e("heads", "a divisor of d_model", &self.heads);

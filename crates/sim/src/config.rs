@@ -414,9 +414,21 @@ fn finite(field: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() { Ok(()) } else { Err(err(field, "a finite number", v)) }
 }
 
+/// Upper bounds of sizes that can only be mistakes (each entity count and
+/// slot capacity, the history window, the episode length in steps): past
+/// them observations and networks would not fit in memory.
+pub const MAX_ENTITIES: usize = 10_000;
+pub const MAX_HISTORY: usize = 64;
+pub const MAX_EPISODE_STEPS: f64 = 1_000_000.0;
+
+fn at_most(field: &str, v: usize, max: usize) -> Result<(), ConfigError> {
+    if v <= max { Ok(()) } else { Err(err(field, &format!("at most {max}"), v)) }
+}
+
 fn capacity(field: &str, cap: Option<usize>, count: usize) -> Result<usize, ConfigError> {
     match cap {
         None => Ok(count),
+        Some(c) if c > MAX_ENTITIES => Err(err(field, &format!("at most {MAX_ENTITIES} slots"), c)),
         Some(c) if c >= count => Ok(c),
         Some(c) => Err(err(field, &format!("at least the entity count {count}"), c)),
     }
@@ -434,6 +446,13 @@ impl SimConfig {
         if self.time_limit < self.time_step {
             return Err(err("time_limit", "at least one time step", self.time_limit));
         }
+        if self.time_limit / self.time_step > MAX_EPISODE_STEPS {
+            return Err(err("time_limit", &format!("at most {MAX_EPISODE_STEPS} time steps of {} s", self.time_step), self.time_limit));
+        }
+        at_most("robots.count", self.robots.count, MAX_ENTITIES)?;
+        at_most("humans.count", self.humans.count, MAX_ENTITIES)?;
+        at_most("pois.count", self.pois.count, MAX_ENTITIES)?;
+        at_most("observation.history", self.observation.history, MAX_HISTORY)?;
         positive("world.size", self.world.size)?;
         for (i, poly) in self.world.obstacles.iter().enumerate() {
             if poly.len() < 2 {

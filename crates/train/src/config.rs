@@ -185,6 +185,21 @@ impl TrainConfig {
                 return e(f, "at least 1", &v);
             }
         }
+        // Sizes that can only be mistakes (past them a run would not fit in memory or time).
+        for (f, v, max) in [
+            ("num_envs", self.num_envs, 4096),
+            ("num_steps", self.num_steps, 100_000),
+            ("update_epochs", self.update_epochs, 1000),
+            ("num_minibatches", self.num_minibatches, 100_000),
+            ("validation_episodes", self.validation_episodes, 100_000),
+            ("imitation.episodes", self.imitation.episodes, 1_000_000),
+            ("imitation.epochs", self.imitation.epochs, 10_000),
+            ("imitation.batch_size", self.imitation.batch_size, 1_000_000),
+        ] {
+            if v > max {
+                return Err(TrainConfigError { field: f, expected: "a value within its bound", got: format!("{v} (bound {max})") });
+            }
+        }
         for (f, v) in [
             ("learning_rate", self.learning_rate),
             ("adam_eps", self.adam_eps),

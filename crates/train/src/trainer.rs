@@ -377,6 +377,12 @@ pub struct CheckpointMeta {
     pub policy: PolicyConfig,
     pub train: TrainConfig,
     pub state: TrainState,
+    /// SHA-256 (hex) of the `checkpoint.safetensors` saved with this file,
+    /// checked on load: the two files are renamed one after the other, so a
+    /// kill between the renames would otherwise pair new weights with old
+    /// metadata silently. Absent in checkpoints saved before it (not checked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights_sha256: Option<String>,
 }
 
 /// Current checkpoint format. Format 3 added `policy.poi_tokens`,
@@ -415,6 +421,7 @@ impl Trainer {
             policy: self.policy.clone(),
             train: self.train.clone(),
             state: self.state(),
+            weights_sha256: None,
         }
     }
 
