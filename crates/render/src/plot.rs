@@ -80,7 +80,13 @@ where
         .y_label_area_size(60)
         .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
         .map_err(|x| e(&x))?;
-    chart.configure_mesh().x_desc("environment steps").y_desc(y_label).draw().map_err(|x| e(&x))?;
+    chart
+        .configure_mesh()
+        .x_desc("environment steps")
+        .x_label_formatter(&|x| steps_label(*x))
+        .y_desc(y_label)
+        .draw()
+        .map_err(|x| e(&x))?;
     for (k, (c, b)) in curves.iter().zip(&bands).enumerate() {
         let color = COLORS[k % COLORS.len()];
         if c.runs.len() > 1 {
@@ -96,6 +102,19 @@ where
     chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|x| e(&x))?;
     root.present().map_err(|x| e(&x))?;
     Ok(())
+}
+
+/// An env-step count as a tick label: 0, 500, 50k, 1.5M.
+pub fn steps_label(x: f64) -> String {
+    let short = |v: f64, unit: &str| {
+        let text = format!("{v:.1}");
+        format!("{}{unit}", text.strip_suffix(".0").unwrap_or(&text))
+    };
+    match x.abs() {
+        a if a >= 1e6 => short(x / 1e6, "M"),
+        a if a >= 1e3 => short(x / 1e3, "k"),
+        _ => format!("{x:.0}"),
+    }
 }
 
 fn register_font() {
@@ -134,6 +153,12 @@ mod tests {
     fn band_is_mean_min_max_over_runs() {
         let c = Curve { label: "m".into(), runs: vec![vec![(0.0, 1.0), (10.0, 3.0)], vec![(0.0, 3.0), (10.0, 5.0), (20.0, 9.0)]] };
         assert_eq!(band(&c), vec![(0.0, 2.0, 1.0, 3.0), (10.0, 4.0, 3.0, 5.0)]);
+    }
+
+    #[test]
+    fn step_ticks_read_as_counts() {
+        let labels: Vec<String> = [0.0, 500.0, 50_000.0, 1_000_000.0, 1_500_000.0, 10_000_000.0].map(steps_label).to_vec();
+        assert_eq!(labels, ["0", "500", "50k", "1M", "1.5M", "10M"]);
     }
 
     #[test]
