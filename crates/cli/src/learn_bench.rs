@@ -175,8 +175,7 @@ pub fn learn(a: LearnBenchArgs) -> Result<()> {
         .par_iter()
         .map(|(_, d)| {
             let p = load_policy(d)?;
-            let make = || hsam_train::LearnedController::new(&p.net, hsam_train::ActionMode::Deterministic, tch::Device::Cpu);
-            Ok(hsam_eval::evaluate_serial(&exp.sim, make, &seeds, &|| {})?)
+            Ok(hsam_train::evaluate_policy(&p.net, &exp.sim, &seeds, tch::Device::Cpu, &|| {})?)
         })
         .collect();
     let mut runs = Vec::new();

@@ -244,9 +244,7 @@ fn eval(a: EvalArgs) -> Result<()> {
                 p.net.ablate_hypergraph = pass == 1;
                 let key = if pass == 1 { format!("{key}{NO_HYPERGRAPH}") } else { key.clone() };
                 bar.set_prefix(format!("{key} {}", exp.sim.name));
-                let net = &p.net;
-                let make = || hsam_train::LearnedController::new(net, hsam_train::ActionMode::Deterministic, tch::Device::Cpu);
-                let eps = hsam_eval::evaluate_serial(&exp.sim, make, &seeds, &|| bar.inc(1))?;
+                let eps = hsam_train::evaluate_policy(&p.net, &exp.sim, &seeds, tch::Device::Cpu, &|| bar.inc(1))?;
                 summaries.push(Summary::of(&key, &exp.sim.name, &eps));
                 rows.extend(eps.into_iter().map(|e| (key.clone(), exp.sim.name.clone(), e)));
             }

@@ -80,13 +80,7 @@ where
         .y_label_area_size(60)
         .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
         .map_err(|x| e(&x))?;
-    chart
-        .configure_mesh()
-        .x_desc("environment steps")
-        .x_label_formatter(&|x| steps_label(*x))
-        .y_desc(y_label)
-        .draw()
-        .map_err(|x| e(&x))?;
+    chart.configure_mesh().x_desc("environment steps").x_label_formatter(&|x| steps_label(*x)).y_desc(y_label).draw().map_err(|x| e(&x))?;
     for (k, (c, b)) in curves.iter().zip(&bands).enumerate() {
         let color = COLORS[k % COLORS.len()];
         if c.runs.len() > 1 {

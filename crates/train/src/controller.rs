@@ -150,6 +150,24 @@ impl BatchController for LearnedController<'_> {
     }
 }
 
+/// Episodes a trained policy plays at once in [`evaluate_policy`].
+pub const EVAL_WIDTH: usize = 32;
+
+/// A trained policy's greedy play of the episodes of `seeds` (`hsam eval
+/// --checkpoint`, the learning benchmark): [`EVAL_WIDTH`] episodes in
+/// lockstep, one batched inference call per step. Results depend only on
+/// the config, the seeds and the weights (not on thread counts).
+pub fn evaluate_policy(
+    net: &ActorCritic,
+    cfg: &hsam_sim::SimConfig,
+    seeds: &[u64],
+    device: Device,
+    tick: &dyn Fn(),
+) -> Result<Vec<hsam_eval::EpisodeMetrics>, hsam_eval::EvalError> {
+    let mut ctrl = LearnedController::new(net, ActionMode::Deterministic, device);
+    hsam_eval::evaluate_lockstep(cfg, &mut ctrl, seeds, EVAL_WIDTH, tick)
+}
+
 impl Controller for LearnedController<'_> {
     fn reset(&mut self, env: &Env, seed: u64) -> Result<(), ControllerError> {
         BatchController::reset(self, 0, env, seed)
