@@ -31,10 +31,11 @@ pub enum Method {
     RtaAstar,
     GreedyOrca,
     GreedyAstar,
+    HungarianOrca,
 }
 
 impl Method {
-    pub const ALL: [Method; 4] = [Method::RtaAstar, Method::RtaOrca, Method::GreedyAstar, Method::GreedyOrca];
+    pub const ALL: [Method; 5] = [Method::RtaAstar, Method::RtaOrca, Method::GreedyAstar, Method::GreedyOrca, Method::HungarianOrca];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -42,6 +43,7 @@ impl Method {
             Method::RtaAstar => "rta-astar",
             Method::GreedyOrca => "greedy-orca",
             Method::GreedyAstar => "greedy-astar",
+            Method::HungarianOrca => "hungarian-orca",
         }
     }
 
@@ -52,6 +54,7 @@ impl Method {
             Method::RtaAstar => "RTA-A*",
             Method::GreedyOrca => "Greedy-ORCA",
             Method::GreedyAstar => "Greedy-A*",
+            Method::HungarianOrca => "Hungarian-ORCA",
         }
     }
 
@@ -59,9 +62,10 @@ impl Method {
         let allocator = match self {
             Method::RtaOrca | Method::RtaAstar => Allocator::rta(),
             Method::GreedyOrca | Method::GreedyAstar => Allocator::Greedy,
+            Method::HungarianOrca => Allocator::Hungarian,
         };
         let planner = match self {
-            Method::RtaOrca | Method::GreedyOrca => Planner::Orca(OrcaPlanner::new(cfg.orca.clone())),
+            Method::RtaOrca | Method::GreedyOrca | Method::HungarianOrca => Planner::Orca(OrcaPlanner::new(cfg.orca.clone())),
             Method::RtaAstar | Method::GreedyAstar => Planner::Astar(AstarPlanner::new(cfg.astar.clone())),
         };
         Classical { allocator, planner }
@@ -76,7 +80,7 @@ impl fmt::Display for Method {
 
 /// An unknown method name.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("unknown method `{0}`; expected one of: rta-orca, rta-astar, greedy-orca, greedy-astar")]
+#[error("unknown method `{0}`; expected one of: rta-orca, rta-astar, greedy-orca, greedy-astar, hungarian-orca")]
 pub struct UnknownMethod(pub String);
 
 impl FromStr for Method {

@@ -61,7 +61,7 @@ struct EvalArgs {
     /// Experiment file (repeatable); default: the three shipped paper configs.
     #[arg(long = "config", value_name = "FILE")]
     configs: Vec<PathBuf>,
-    /// Method (repeatable): rta-orca, rta-astar, greedy-orca, greedy-astar; default: all.
+    /// Method (repeatable): rta-orca, rta-astar, greedy-orca, greedy-astar, hungarian-orca; default: all.
     #[arg(long = "method", value_name = "METHOD")]
     methods: Vec<Method>,
     /// Test episodes per method and config (the paper uses 500).

@@ -104,13 +104,13 @@ fn smoke_eval_writes_every_report() {
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains("Greedy-A*"));
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 5, "header + 4 methods");
+    assert_eq!(csv.lines().count(), 1 + hsam_baselines::Method::ALL.len(), "header + every classical method");
     assert!(csv.lines().next().unwrap().contains("social_score_ci95"));
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
-    assert_eq!(json.as_array().unwrap().len(), 4);
+    assert_eq!(json.as_array().unwrap().len(), hsam_baselines::Method::ALL.len());
     assert_eq!(json[0]["allocation_score"]["n"], 3);
     let eps = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
-    assert_eq!(eps.lines().count(), 13);
+    assert_eq!(eps.lines().count(), 1 + 3 * hsam_baselines::Method::ALL.len());
     // No temporary files left behind.
     assert!(std::fs::read_dir(&out).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().ends_with(".tmp")));
 }

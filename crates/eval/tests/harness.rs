@@ -193,3 +193,80 @@ fn greedy_beats_random_allocation() {
     let (g, r) = (score(Method::GreedyOrca), score(Method::RtaOrca));
     assert!(g > r + 10.0, "greedy {g} vs rta {r}");
 }
+
+/// Summed distance of the robots that get a target to it.
+fn assigned_distance(env: &Env, targets: &[Option<usize>]) -> f64 {
+    targets.iter().enumerate().filter_map(|(i, t)| t.map(|p| env.robots()[i].position.distance(env.pois()[p].position))).sum()
+}
+
+#[test]
+fn hungarian_assignment_is_least_total_distance_and_greedy_for_one_robot() {
+    use hsam_baselines::Allocator;
+    // A crossing: greedy in index order sends robot 0 to the POI next to it
+    // and robot 1 across the world (1 + 15 m); the assignment does 5 + 9 m.
+    let sc = Scenario {
+        robots: vec![DVec2::new(0.0, 0.0), DVec2::new(10.0, 0.0)],
+        humans: vec![],
+        pois: vec![DVec2::new(1.0, 0.0), DVec2::new(-5.0, 0.0)],
+    };
+    let env = Env::from_scenario(config(2, 0, 2, 60.0), &sc, 0).unwrap();
+    let (mut g, mut h) = (vec![None; 2], vec![None; 2]);
+    Allocator::Greedy.assign(&env, &mut g);
+    Allocator::Hungarian.assign(&env, &mut h);
+    assert_eq!((g, h.clone()), (vec![Some(0), Some(1)], vec![Some(1), Some(0)]));
+    assert!((assigned_distance(&env, &h) - 14.0).abs() < 1e-9);
+
+    // Along whole Hungarian-ORCA episodes: at every decision step the
+    // choice is a least-distance matching (checked by brute force over every
+    // way to give the deciding robots distinct free POIs), and Greedy's
+    // when one robot decides.
+    let cfg = shipped(1);
+    for seed in scenario_seeds(Split::Test, 0, 3) {
+        let mut env = Env::new(cfg.clone(), seed).unwrap();
+        let mut ctrl = Method::HungarianOrca.build(&BaselineConfig::default());
+        ctrl.reset(&env, seed).unwrap();
+        let mut action = Action::zeros(cfg.robots.count);
+        while !env.is_done() {
+            action.clear(cfg.robots.count);
+            ctrl.act(&env, &mut action).unwrap();
+            let deciding: Vec<usize> = env.needs_decision().collect();
+            if !deciding.is_empty() {
+                let free: Vec<usize> = env
+                    .unvisited()
+                    .filter(|&p| !env.robots().iter().enumerate().any(|(j, r)| !deciding.contains(&j) && r.target == Some(p)))
+                    .collect();
+                let best = best_matching(&env, &deciding, &free);
+                assert!((assigned_distance(&env, &action.targets) - best).abs() < 0.01 * deciding.len() as f64, "seed {seed}");
+                if deciding.len() == 1 {
+                    let mut g = vec![None; cfg.robots.count];
+                    Allocator::Greedy.assign(&env, &mut g);
+                    let d = |t: Option<usize>| t.map(|p| env.robots()[deciding[0]].position.distance(env.pois()[p].position));
+                    assert_eq!(d(g[deciding[0]]).map(|x| (x * 1e3).round()), d(action.targets[deciding[0]]).map(|x| (x * 1e3).round()));
+                }
+            }
+            env.step(&action).unwrap();
+        }
+    }
+}
+
+/// The least summed distance of matching `robots` to distinct `pois`
+/// (as many as possible), by brute force.
+fn best_matching(env: &Env, robots: &[usize], pois: &[usize]) -> f64 {
+    fn go(env: &Env, robots: &[usize], pois: &[usize], used: &mut Vec<bool>, left: usize) -> f64 {
+        let Some((&i, rest)) = robots.split_first() else { return 0.0 };
+        let mut best = f64::INFINITY;
+        for (k, &p) in pois.iter().enumerate() {
+            if !used[k] {
+                used[k] = true;
+                best = best.min(env.robots()[i].position.distance(env.pois()[p].position) + go(env, rest, pois, used, left - 1));
+                used[k] = false;
+            }
+        }
+        // With fewer POIs than robots some idle: skipping this robot is allowed then.
+        if robots.len() > left || best.is_infinite() {
+            best = best.min(go(env, rest, pois, used, left));
+        }
+        best
+    }
+    go(env, robots, pois, &mut vec![false; pois.len()], pois.len())
+}
