@@ -504,7 +504,8 @@ mod tests {
         for _ in 0..3 {
             let mut a = Action::zeros(cfg.robots.count);
             for i in env.needs_decision().collect::<Vec<_>>() {
-                a.targets[i] = env.unvisited().next();
+                let t = env.legal_targets(i, &a).next();
+                a.targets[i] = t;
             }
             a.velocities.fill(hsam_sim::DVec2::new(0.3, 0.2));
             env.step(&a).unwrap();
