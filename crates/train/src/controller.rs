@@ -37,13 +37,14 @@ pub fn sample_categorical(logits: &[f32], rng: &mut ChaCha8Rng) -> usize {
 }
 
 /// Robot `robot`'s macro-action logits at a decision step with every POI it
-/// may not take masked ([`Env::may_target`]: under exclusive targets also
-/// the POIs robots before it chose on this step, already in `action`);
+/// may not take masked: those its observation masked (the network's
+/// logits) and those [`Env::may_target`] refuses (under exclusive targets
+/// also the POIs robots before it chose on this step, already in `action`);
 /// `None` when no POI is legal (the robot waits and decides again next step).
 pub fn legal_logits(env: &Env, robot: usize, action: &Action, logits: &[f32]) -> Option<Vec<f32>> {
-    let row: Vec<f32> =
-        logits.iter().enumerate().map(|(k, &l)| if env.may_target(robot, k, action) { l } else { MASKED_LOGIT as f32 }).collect();
-    (0..logits.len()).any(|k| env.may_target(robot, k, action)).then_some(row)
+    let legal = |k: usize| logits[k] > (MASKED_LOGIT / 2.0) as f32 && env.may_target(robot, k, action);
+    let row: Vec<f32> = (0..logits.len()).map(|k| if legal(k) { logits[k] } else { MASKED_LOGIT as f32 }).collect();
+    (0..logits.len()).any(legal).then_some(row)
 }
 
 /// Index of the largest logit (lowest index on ties).
@@ -181,6 +182,23 @@ impl Controller for LearnedController<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A POI the observation masked stays masked even where the env would
+    /// now allow it (its holder switched away on this step), and a robot
+    /// with nothing legal left gets no row (no uniform draw over masked ones).
+    #[test]
+    fn legal_logits_keep_the_observations_mask() {
+        let cfg: hsam_sim::SimConfig =
+            toml::from_str("name = \"t\"\ntime_limit = 30.0\nrobots = { count = 2 }\nhumans = { count = 0 }\npois = { count = 2 }\n")
+                .unwrap();
+        let env = Env::new(cfg, 0).unwrap();
+        let mut a = Action::zeros(2);
+        a.targets[0] = Some(0);
+        let masked = MASKED_LOGIT as f32;
+        assert_eq!(legal_logits(&env, 1, &a, &[0.5, 1.5]), Some(vec![masked, 1.5]));
+        assert_eq!(legal_logits(&env, 1, &a, &[0.5, masked]), None);
+        assert_eq!(legal_logits(&env, 0, &Action::zeros(2), &[masked, 2.0]), Some(vec![masked, 2.0]));
+    }
 
     #[test]
     fn masked_entries_are_never_sampled() {

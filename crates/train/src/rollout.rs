@@ -16,6 +16,7 @@ use tch::{Device, Kind, Tensor};
 use crate::controller::{legal_logits, normal, sample_categorical};
 use crate::gae::End;
 use crate::trainer::{TrainError, Trainer, episode_end};
+use hsam_policy::model::MASKED_LOGIT;
 
 /// One robot-step.
 pub(crate) struct LocalSample {
@@ -227,8 +228,8 @@ impl Trainer {
                         let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
                         let lse = max + row.iter().map(|&l| (l - max).exp()).sum::<f32>().ln();
                         let mut decided = o.clone();
-                        for (k, legal) in decided.action_mask.iter_mut().enumerate() {
-                            *legal = slot.env.may_target(i, k, &action);
+                        for (legal, &l) in decided.action_mask.iter_mut().zip(&row) {
+                            *legal = l > (MASKED_LOGIT / 2.0) as f32;
                         }
                         action.targets[i] = Some(a);
                         let sample = MacroSample {

@@ -185,18 +185,26 @@ fn parallel_env_steps_do_not_change_the_run() {
 }
 
 /// Under exclusive targets the learned allocators never give two robots the
-/// same unvisited POI, over whole episodes, sampled or greedy (the env would
-/// refuse such an action); without it they play on the same scenarios.
+/// same unvisited POI, over whole episodes, sampled or greedy, with and
+/// without reallocation (the env would refuse such an action); without
+/// exclusive targets they play on the same scenarios.
 #[test]
 fn learned_allocation_keeps_targets_exclusive() {
     use hsam_train::{ActionMode, LearnedController};
-    for method in [LearnedMethod::HyperSamarl, LearnedMethod::MlpSamarl] {
+    for (method, interval) in [(LearnedMethod::HyperSamarl, None), (LearnedMethod::MlpSamarl, None), (LearnedMethod::MlpSamarl, Some(0.5))]
+    {
+        // With a reallocation interval robots that switch free their old targets mid-step.
         let mut cfg = sim(6);
         cfg.robots.count = 3;
+        cfg.decisions.interval = interval;
         let (p, t) = small();
-        let tr = Trainer::new(cfg.clone(), p, t, method, 2, Device::Cpu).unwrap();
+        let mut tr = Trainer::new(cfg.clone(), p, t, method, 2, Device::Cpu).unwrap();
+        // The rollout's sampled decisions too (an illegal one ends the iteration with an error).
+        for _ in 0..3 {
+            tr.iterate().unwrap();
+        }
         for mode in [ActionMode::Deterministic, ActionMode::Stochastic] {
-            for seed in 0..4 {
+            for seed in 0..6 {
                 let mut c = LearnedController::new(&tr.net, mode, Device::Cpu);
                 let (_, traj) = hsam_eval::record_episode(&cfg, &mut c, seed).unwrap();
                 for f in &traj.frames {
