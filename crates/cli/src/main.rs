@@ -38,6 +38,8 @@ enum Command {
     Train(train_cmd::TrainArgs),
     /// Draw learning curves of training runs (PNG and SVG).
     Plot(train_cmd::PlotArgs),
+    /// Write a trained policy to ship: its weights and configs, no optimizer state or episodes.
+    Export(train_cmd::ExportArgs),
 }
 
 fn episode_count(s: &str) -> Result<usize, String> {
@@ -176,6 +178,7 @@ fn main() -> ExitCode {
         Command::CheckConfig(a) => check_config(a),
         Command::Train(a) => train_cmd::train(a),
         Command::Plot(a) => train_cmd::plot(a),
+        Command::Export(a) => train_cmd::export(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

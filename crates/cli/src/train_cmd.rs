@@ -231,6 +231,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let (mut t, out) = match &a.resume {
         Some(dir) => {
             let (meta, tensors) = read_checkpoint(dir)?;
+            if !tensors.iter().any(|(n, _)| !n.starts_with(MODEL_PREFIX)) {
+                bail!(
+                    "{}: a policy exported for shipping (weights only, `hsam export`): it can be evaluated and rendered, not resumed",
+                    dir.display()
+                );
+            }
             let t = Trainer::resume(&meta, &tensors, device).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
             (t, dir.clone())
         }
@@ -371,6 +377,42 @@ impl Metric {
         }
     }
 }
+
+#[derive(Args)]
+pub struct ExportArgs {
+    /// A training run's directory (checkpoint.{safetensors,json}).
+    #[arg(long, value_name = "DIR")]
+    checkpoint: PathBuf,
+    /// Where the policy goes: checkpoint.{safetensors,json} with the weights only.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+}
+
+/// A trained policy to ship: the network's weights and the configs, without
+/// Adam's moments or the episodes in progress (a third of the tensors, a
+/// few kB of JSON). `eval`, `render` and `reproduce` load it like a run;
+/// `train --resume` refuses it.
+pub fn export(a: ExportArgs) -> Result<()> {
+    let (mut meta, tensors) = read_checkpoint(&a.checkpoint)?;
+    hsam_train::LoadedPolicy::new(meta.clone(), &tensors, tch::Device::Cpu)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", a.checkpoint.display()))?;
+    meta.state.open_episodes.clear();
+    meta.state.recent_returns.clear();
+    meta.state.adam_steps = 0;
+    let weights: Vec<(String, tch::Tensor)> = tensors.into_iter().filter(|(n, _)| n.starts_with(MODEL_PREFIX)).collect();
+    write_checkpoint(&a.out, &meta, &weights)?;
+    eprintln!(
+        "{}: {} weight tensors and the configs of {} -> {}",
+        meta.state.method.name(),
+        weights.len(),
+        a.checkpoint.display(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// Names of the network's tensors in a checkpoint (Adam's are `adam.*`).
+const MODEL_PREFIX: &str = "model.";
 
 #[derive(Args)]
 pub struct PlotArgs {

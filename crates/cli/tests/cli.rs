@@ -190,6 +190,18 @@ fn smoke_train_resume_eval_render_plot() {
     assert!(o.status.success(), "{err}");
     assert!(stdout.contains("| Hyper-SAMARL |") && stdout.contains("| Greedy-ORCA |"), "{stdout}");
 
+    // A policy exported for shipping: weights only, evaluated like the run, not resumable.
+    let shipped = dir.path().join("shipped");
+    let o = hsam(&["export", "--checkpoint", r, "--out", shipped.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let full = std::fs::metadata(run.join("checkpoint.safetensors")).unwrap().len();
+    assert!(std::fs::metadata(shipped.join("checkpoint.safetensors")).unwrap().len() < full / 2);
+    let o2 = hsam(&["eval", "--quiet", "--checkpoint", shipped.to_str().unwrap(), "--method", "greedy-orca", "--episodes", "2"]);
+    assert_eq!(text(&o2).0, stdout.replace(r, shipped.to_str().unwrap()), "{}", text(&o2).1);
+    let o = hsam(&["train", "--quiet", "--resume", shipped.to_str().unwrap(), "--steps", "200"]);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("not resumed") && !shipped.join("train.lock").exists(), "{err}");
+
     let gif = dir.path().join("l.gif");
     let o = hsam(&["render", "--checkpoint", r, "--size", "96", "--out", gif.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o).1);
