@@ -51,8 +51,8 @@ pub struct SimConfig {
 /// Reallocation: when a robot that still has an unvisited target gets a
 /// decision step (it may keep its target or take another). By default
 /// neither trigger is on, so a robot is asked only at the start and when its
-/// target is visited. Not yet enabled in the shipped configs: no
-/// measurement has chosen values.
+/// target is visited. Off in the shipped configs (measured on MLP-SAMARL:
+/// README, "Reallocation").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DecisionConfig {
