@@ -260,12 +260,12 @@ fn eval(a: EvalArgs) -> Result<()> {
             let base = ab.method.strip_suffix(NO_HYPERGRAPH)?;
             let full = summaries.iter().find(|s| s.method == base && s.config == ab.config)?;
             Some(format!(
-                "Ablation on {}: {base} without G* loses {:.1} AS ({:.1} → {:.1}) and {:.1} SS ({:.1} → {:.1}), same {} scenarios.",
+                "Ablation on {}: {base} without G* changes AS by {:+.1} ({:.1} → {:.1}) and SS by {:+.1} ({:.1} → {:.1}), same {} scenarios.",
                 ab.config,
-                full.allocation_score.mean - ab.allocation_score.mean,
+                ab.allocation_score.mean - full.allocation_score.mean,
                 full.allocation_score.mean,
                 ab.allocation_score.mean,
-                full.social_score.mean - ab.social_score.mean,
+                ab.social_score.mean - full.social_score.mean,
                 full.social_score.mean,
                 ab.social_score.mean,
                 ab.episodes
