@@ -42,9 +42,10 @@ pub fn sample_categorical(logits: &[f32], rng: &mut ChaCha8Rng) -> usize {
 /// also the POIs robots before it chose on this step, already in `action`);
 /// `None` when no POI is legal (the robot waits and decides again next step).
 pub fn legal_logits(env: &Env, robot: usize, action: &Action, logits: &[f32]) -> Option<Vec<f32>> {
-    let legal = |k: usize| logits[k] > (MASKED_LOGIT / 2.0) as f32 && env.may_target(robot, k, action);
-    let row: Vec<f32> = (0..logits.len()).map(|k| if legal(k) { logits[k] } else { MASKED_LOGIT as f32 }).collect();
-    (0..logits.len()).any(legal).then_some(row)
+    let masked = MASKED_LOGIT as f32;
+    let row: Vec<f32> =
+        logits.iter().enumerate().map(|(k, &l)| if l > masked / 2.0 && env.may_target(robot, k, action) { l } else { masked }).collect();
+    row.iter().any(|&l| l > masked / 2.0).then_some(row)
 }
 
 /// Index of the largest logit (lowest index on ties).
