@@ -12,11 +12,7 @@ use serde::{Deserialize, Serialize};
 
 /// The shipped paper configurations, embedded so that the defaults work from
 /// any directory (identical to the files under `configs/`).
-pub const SHIPPED: [(&str, &str); 3] = [
-    ("configs/3r5h10p.toml", include_str!("../../../configs/3r5h10p.toml")),
-    ("configs/5r5h10p.toml", include_str!("../../../configs/5r5h10p.toml")),
-    ("configs/5r10h20p.toml", include_str!("../../../configs/5r10h20p.toml")),
-];
+pub const SHIPPED: &[(&str, &str)] = (&hsam_eval::SHIPPED_CONFIGS as &[(&str, &str)]).split_at(hsam_eval::PAPER_CONFIGS).0;
 
 /// One experiment file: the scenario (`[sim]`), the classical planners'
 /// parameters (`[baselines]`), the learned policy's networks (`[policy]`)

@@ -11,6 +11,18 @@ use serde::{Deserialize, Serialize};
 
 pub use metrics::{CollisionKinds, EpisodeMetrics, MetricsFold, Outcome, Stat, Summary};
 
+/// The configurations shipped under `configs/`, embedded so that they work
+/// from any directory: (path, TOML text). The first [`PAPER_CONFIGS`] are the
+/// paper's; `tiny` is for smoke tests and quick experiments.
+pub const SHIPPED_CONFIGS: [(&str, &str); 4] = [
+    ("configs/3r5h10p.toml", include_str!("../../../configs/3r5h10p.toml")),
+    ("configs/5r5h10p.toml", include_str!("../../../configs/5r5h10p.toml")),
+    ("configs/5r10h20p.toml", include_str!("../../../configs/5r10h20p.toml")),
+    ("configs/tiny.toml", include_str!("../../../configs/tiny.toml")),
+];
+/// How many of [`SHIPPED_CONFIGS`] (the first ones) are the paper's.
+pub const PAPER_CONFIGS: usize = 3;
+
 /// Which family of scenario seeds: the three never overlap.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Split {
@@ -73,11 +85,14 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
-    fn new(env: &Env) -> Self {
+    /// An empty recording of `env`'s episode (push its frames with [`Trajectory::push`]).
+    pub fn new(env: &Env) -> Self {
         Self { config: env.config().clone(), seed: env.seed(), pois: env.pois().iter().map(|p| p.position).collect(), frames: Vec::new() }
     }
 
-    fn push(&mut self, env: &Env, step: Option<&StepOutcome>) {
+    /// Appends `env`'s current state; `step` is the outcome that led to it
+    /// (`None` for the first frame of an episode).
+    pub fn push(&mut self, env: &Env, step: Option<&StepOutcome>) {
         let dd = env.config().reward.discomfort_dist;
         self.frames.push(TrajectoryFrame {
             time: env.time(),

@@ -34,6 +34,8 @@ pub enum RenderError {
     Stride,
     #[error("the trajectory has no frames")]
     Empty,
+    #[error("frame {0} does not exist: the trajectory has {1} frames")]
+    Frame(usize, usize),
     #[error("GIF encoding failed: {0}")]
     Gif(#[from] gif::EncodingError),
 }
@@ -207,6 +209,21 @@ fn palette_index(rgb: [u8; 3], last: &mut usize) -> u8 {
             .map_or(0, |(i, _)| i);
     }
     *last as u8
+}
+
+/// Frame `f` of the episode as an RGB image (`size` × `size` × 3 bytes, rows
+/// top to bottom): the same picture as that frame of [`gif`], trails included.
+pub fn frame_rgb(traj: &Trajectory, f: usize, size: u32) -> Result<Vec<u8>, RenderError> {
+    if !(64..=2048).contains(&size) {
+        return Err(RenderError::Size(size));
+    }
+    if f >= traj.frames.len() {
+        return Err(RenderError::Frame(f, traj.frames.len()));
+    }
+    let mut pm = Pixmap::new(size, size).ok_or(RenderError::Size(size))?;
+    draw_frame(&mut pm, traj, &View::new(traj, size), f);
+    // Every colour drawn is opaque, so the premultiplied RGBA bytes are plain RGB + 255.
+    Ok(pm.data().chunks_exact(4).flat_map(|px| [px[0], px[1], px[2]]).collect())
 }
 
 /// Encodes the episode as an animated GIF.

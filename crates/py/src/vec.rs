@@ -1,0 +1,223 @@
+//! N envs stepped inside Rust with the GIL released (rayon), stacked arrays
+//! in and out, auto-reset (`hsam.VecEnv` wraps it).
+
+use hsam_eval::{MetricsFold, Outcome, Split, scenario_seed};
+use hsam_sim::{Action, Env, StepOutcome};
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use rayon::prelude::*;
+
+use crate::obs::{ObsBuf, Scratch, Sizes};
+use crate::overrides;
+
+/// The scenario seed of episode `episode` of an env with base seed `base`
+/// (training scenarios: never a test or validation one).
+pub fn episode_seed(base: u64, episode: u64) -> u64 {
+    scenario_seed(Split::Train, base, episode)
+}
+
+struct Slot {
+    env: Env,
+    fold: MetricsFold,
+    scratch: Scratch,
+    action: Action,
+    outcome: StepOutcome,
+    conflicts: Vec<bool>,
+    base: u64,
+    episode: u64,
+}
+
+impl Slot {
+    fn start(&mut self, episode: u64) -> Result<(), String> {
+        self.episode = episode;
+        self.env.reset(episode_seed(self.base, episode)).map_err(|e| e.to_string())?;
+        self.fold = MetricsFold::new(&self.env);
+        Ok(())
+    }
+}
+
+/// What one env reports from a step besides its observation.
+#[derive(Clone, Copy, Default)]
+struct Ended {
+    done: bool,
+    terminated: bool,
+    truncated: bool,
+    allocation_score: f64,
+    social_score: f64,
+    outcome: i8,
+    seed: u64,
+}
+
+#[pyclass(module = "hsam._core")]
+pub struct VecSim {
+    slots: Vec<Slot>,
+    sizes: Sizes,
+}
+
+#[pymethods]
+impl VecSim {
+    /// `num_envs` envs of `config`; env `n` plays the episodes of base seed `seed + n`.
+    #[new]
+    fn new(config: &str, overrides: &Bound<'_, PyAny>, num_envs: usize, seed: u64) -> PyResult<Self> {
+        if !(1..=65_536).contains(&num_envs) {
+            return Err(PyValueError::new_err(format!("num_envs: expected 1..=65536, got {num_envs}")));
+        }
+        let file = crate::config::load(config, &overrides::extract(overrides)?).map_err(PyValueError::new_err)?;
+        let mut slots = Vec::with_capacity(num_envs);
+        for n in 0..num_envs as u64 {
+            let env = Env::new(file.sim.clone(), 0).map_err(|e| PyValueError::new_err(e.to_string()))?;
+            let r = env.robots().len();
+            slots.push(Slot {
+                fold: MetricsFold::new(&env),
+                scratch: Scratch::default(),
+                action: Action::zeros(r),
+                outcome: StepOutcome::default(),
+                conflicts: vec![false; r],
+                base: seed.wrapping_add(n),
+                episode: 0,
+                env,
+            });
+        }
+        let sizes = Sizes::new(&slots[0].env);
+        Ok(Self { slots, sizes })
+    }
+
+    /// Restarts every env at its first episode (base seeds `seed + n` when
+    /// `seed` is given). Returns `(obs, needs_decision, state)`, stacked.
+    #[pyo3(signature = (seed=None))]
+    fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        let sizes = self.sizes;
+        let mut buf = ObsBuf::new(sizes, self.slots.len());
+        let slots = &mut self.slots;
+        py.detach(|| {
+            slots.par_iter_mut().zip(buf.chunks()).enumerate().try_for_each(|(n, (slot, chunk))| {
+                if let Some(s) = seed {
+                    slot.base = s.wrapping_add(n as u64);
+                }
+                slot.start(0).map_err(|e| format!("env {n}: {e}"))?;
+                crate::obs::write(&slot.env, &sizes, &mut slot.scratch, chunk);
+                Ok::<(), String>(())
+            })
+        })
+        .map_err(PyRuntimeError::new_err)?;
+        buf.into_py(py, &[self.slots.len(), sizes.robots])
+    }
+
+    /// Steps every env: `targets` `[envs, robots]` int64, `velocities`
+    /// `[envs, robots, 2]` float64. An env whose episode ends is reset to its
+    /// next episode; its last observation comes back in `final`.
+    /// Returns `(obs, needs_decision, state, rewards, terminated, truncated,
+    /// conflicts, final, ended)`; `final` = `(obs, needs_decision, state)` of
+    /// the ended episodes (zeros elsewhere); `ended` a dict of `[envs]`
+    /// arrays: `done`, `allocation_score`, `social_score`, `outcome`
+    /// (0 success, 1 collision, 2 timeout, -1 running), `scenario_seed`.
+    #[allow(clippy::type_complexity)]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        targets: PyReadonlyArray2<'py, i64>,
+        velocities: PyReadonlyArray3<'py, f64>,
+    ) -> PyResult<Bound<'py, pyo3::types::PyTuple>> {
+        let (e, r) = (self.slots.len(), self.sizes.robots);
+        if targets.shape() != [e, r] {
+            return Err(PyValueError::new_err(format!("targets: expected shape [{e}, {r}], got {:?}", targets.shape())));
+        }
+        if velocities.shape() != [e, r, 2] {
+            return Err(PyValueError::new_err(format!("velocities: expected shape [{e}, {r}, 2], got {:?}", velocities.shape())));
+        }
+        let targets: Vec<i64> = targets.as_array().iter().copied().collect();
+        let velocities: Vec<f64> = velocities.as_array().iter().copied().collect();
+        let sizes = self.sizes;
+        let mut buf = ObsBuf::new(sizes, e);
+        let mut fin = ObsBuf::new(sizes, e);
+        let mut rewards = vec![0f32; e * r];
+        let mut conflicts = vec![false; e * r];
+        let mut ended = vec![Ended::default(); e];
+        let slots = &mut self.slots;
+        // Check every env's action before stepping any, so an error leaves all envs as they were.
+        for (n, slot) in slots.iter_mut().enumerate() {
+            let (t, v) = (&targets[n * r..(n + 1) * r], &velocities[n * 2 * r..(n + 1) * 2 * r]);
+            let c = &mut slot.conflicts;
+            crate::act::fill(&slot.env, t, v, &mut slot.action, c).map_err(|msg| PyValueError::new_err(format!("env {n}: {msg}")))?;
+        }
+        py.detach(|| {
+            slots
+                .par_iter_mut()
+                .zip(buf.chunks())
+                .zip(fin.chunks())
+                .zip(rewards.par_chunks_mut(r).zip(conflicts.par_chunks_mut(r)).zip(ended.par_iter_mut()))
+                .enumerate()
+                .try_for_each(|(n, (((slot, obs), fin), ((rew, conf), end)))| {
+                    slot.env.step_into(&slot.action, &mut slot.outcome).map_err(|e| format!("env {n}: {e}"))?;
+                    slot.fold.observe(&slot.env, &slot.outcome);
+                    for (x, &y) in rew.iter_mut().zip(&slot.outcome.rewards) {
+                        *x = y as f32;
+                    }
+                    conf.copy_from_slice(&slot.conflicts);
+                    end.terminated = slot.outcome.terminated;
+                    end.truncated = slot.outcome.truncated;
+                    end.outcome = -1;
+                    if slot.env.is_done() {
+                        let m = slot.fold.finish(&slot.env, slot.env.seed());
+                        *end = Ended {
+                            done: true,
+                            terminated: end.terminated,
+                            truncated: end.truncated,
+                            allocation_score: m.allocation_score,
+                            social_score: m.social_score,
+                            outcome: match m.outcome {
+                                Outcome::Success => 0,
+                                Outcome::Collision => 1,
+                                Outcome::Timeout => 2,
+                            },
+                            seed: slot.env.seed(),
+                        };
+                        crate::obs::write(&slot.env, &sizes, &mut slot.scratch, fin);
+                        slot.start(slot.episode + 1).map_err(|e| format!("env {n}: {e}"))?;
+                    }
+                    crate::obs::write(&slot.env, &sizes, &mut slot.scratch, obs);
+                    Ok::<(), String>(())
+                })
+        })
+        .map_err(PyRuntimeError::new_err)?;
+        let lead = [e, r];
+        let (obs, needs, state) = buf.into_py(py, &lead)?;
+        let (fobs, fneeds, fstate) = fin.into_py(py, &lead)?;
+        let info = PyDict::new(py);
+        info.set_item("done", PyArray1::from_vec(py, ended.iter().map(|x| x.done).collect()))?;
+        info.set_item(
+            "allocation_score",
+            PyArray1::from_vec(py, ended.iter().map(|x| if x.done { x.allocation_score } else { f64::NAN }).collect()),
+        )?;
+        info.set_item(
+            "social_score",
+            PyArray1::from_vec(py, ended.iter().map(|x| if x.done { x.social_score } else { f64::NAN }).collect()),
+        )?;
+        info.set_item("outcome", PyArray1::from_vec(py, ended.iter().map(|x| x.outcome).collect()))?;
+        info.set_item("scenario_seed", PyArray1::from_vec(py, ended.iter().map(|x| x.seed).collect()))?;
+        let out = (
+            obs,
+            needs,
+            state,
+            PyArray1::from_vec(py, rewards).reshape(lead)?,
+            PyArray1::from_vec(py, ended.iter().map(|x| x.terminated).collect()),
+            PyArray1::from_vec(py, ended.iter().map(|x| x.truncated).collect()),
+            PyArray1::from_vec(py, conflicts).reshape(lead)?,
+            (fobs, fneeds, fstate),
+            info,
+        );
+        out.into_pyobject(py)
+    }
+
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.slots.len()
+    }
+    /// Each env's current scenario seed.
+    #[getter]
+    fn scenario_seeds(&self) -> Vec<u64> {
+        self.slots.iter().map(|s| s.env.seed()).collect()
+    }
+}

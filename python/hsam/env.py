@@ -1,0 +1,188 @@
+"""The simulator as a PettingZoo ``ParallelEnv`` (one env, agents ``robot_i``)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from . import _core
+
+OBS_KEYS = ("robots", "robot_mask", "humans", "human_mask", "pois", "poi_mask", "action_mask")
+
+
+class TargetVelocity(spaces.Dict):
+    """A robot's action: ``target`` (a POI slot, or ``pois`` = keep the
+    current target / no decision) and ``velocity`` (m/s, world frame; the env
+    clips its length to ``v_pref``). ``sample(mask=action_mask)`` takes the
+    observation's ``action_mask`` for the target."""
+
+    def __init__(self, pois: int, v_pref: float):
+        super().__init__(
+            {
+                "target": spaces.Discrete(pois + 1),
+                "velocity": spaces.Box(-v_pref, v_pref, (2,), np.float32),
+            }
+        )
+
+    def sample(self, mask=None, probability=None):
+        if isinstance(mask, np.ndarray):
+            mask = {"target": mask, "velocity": None}
+        return super().sample(mask=mask, probability=probability)
+
+
+def observation_space(sim: _core.Sim) -> spaces.Dict:
+    """One robot's observation (``hsam_sim::obs``'s layout: metres, m/s,
+    positions relative to the robot, oldest history frame first)."""
+    h, rc, rf, hc, hf, pc, pf, _ = sim.shapes
+    box = lambda *shape: spaces.Box(-np.inf, np.inf, shape, np.float32)  # noqa: E731
+    return spaces.Dict(
+        {
+            "robots": box(h, rc, rf),
+            "robot_mask": spaces.MultiBinary((h, rc)),
+            "humans": box(h, hc, hf),
+            "human_mask": spaces.MultiBinary((h, hc)),
+            "pois": box(pc, pf),
+            "poi_mask": spaces.MultiBinary(pc),
+            "action_mask": spaces.MultiBinary(pc + 1),
+        }
+    )
+
+
+def check_seed(seed: Any, name: str = "seed") -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"{name}: expected an int, got {type(seed).__name__}")
+    if not 0 <= int(seed) < 2**64:
+        raise ValueError(f"{name}: expected 0 <= {name} < 2**64, got {seed}")
+    return int(seed)
+
+
+def actions_to_arrays(actions: Any, agents: list[str], keep: int) -> tuple[np.ndarray, np.ndarray]:
+    """``{agent: {"target": int, "velocity": (2,)}}`` into ``targets [n]``
+    int64 and ``velocities [n, 2]`` float64, naming the agent and key of any
+    bad entry."""
+    if not isinstance(actions, dict):
+        raise TypeError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")
+    extra = set(actions) - set(agents)
+    if extra:
+        raise ValueError(f"actions: {sorted(map(str, extra))} are not live agents (live: {agents})")
+    n = len(agents)
+    targets = np.full(n, keep, np.int64)
+    velocities = np.zeros((n, 2), np.float64)
+    for i, agent in enumerate(agents):
+        if agent not in actions:
+            raise ValueError(f"actions: no action for {agent}")
+        a = actions[agent]
+        if not isinstance(a, dict) or set(a) != {"target", "velocity"}:
+            raise ValueError(f"actions[{agent!r}]: expected a dict with keys 'target' and 'velocity', got {a!r}")
+        t = a["target"]
+        if isinstance(t, np.ndarray) and t.shape == ():
+            t = t[()]
+        if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, np.integer)):
+            raise TypeError(f"actions[{agent!r}]['target']: expected an int, got {type(t).__name__}")
+        if not 0 <= int(t) <= keep:
+            raise ValueError(f"actions[{agent!r}]['target']: expected 0..={keep} (0..{keep} a POI slot, {keep} = keep), got {t}")
+        targets[i] = int(t)
+        v = np.asarray(a["velocity"])
+        if v.dtype.kind not in "fiu":
+            raise TypeError(f"actions[{agent!r}]['velocity']: expected numbers, got dtype {v.dtype}")
+        if v.shape != (2,):
+            raise ValueError(f"actions[{agent!r}]['velocity']: expected shape (2,), got {v.shape}")
+        velocities[i] = v
+    return targets, velocities
+
+
+class HsamParallelEnv(ParallelEnv):
+    """``hsam.parallel_env(...)``: see the package docstring."""
+
+    metadata = {"name": "hsam_v0", "render_modes": ["rgb_array"], "is_parallelizable": True, "render_fps": 4}
+
+    def __init__(self, config: str = "3r5h10p", seed: int | None = None, render_mode: str | None = None, render_size: int = 480, **overrides: Any):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+        if not isinstance(config, str):
+            config = str(config)
+        self._sim = _core.Sim(config, list(overrides.items()), render_mode == "rgb_array")
+        self._base = 0 if seed is None else check_seed(seed)
+        self._episode = 0
+        self.render_mode = render_mode
+        self.render_size = int(render_size)
+        self.possible_agents = [f"robot_{i}" for i in range(self._sim.num_robots)]
+        self.agents: list[str] = []
+        self._keep = self._sim.shapes[5]
+        self._observation_space = observation_space(self._sim)
+        self._action_space = TargetVelocity(self._keep, self._sim.v_pref)
+        self.state_space = spaces.Box(-np.inf, np.inf, (self._sim.shapes[7],), np.float32)
+        self._state = np.zeros(self._sim.shapes[7], np.float32)
+        self.config = json.loads(self._sim.config_json())
+
+    def observation_space(self, agent: str) -> spaces.Dict:
+        return self._observation_space
+
+    def action_space(self, agent: str) -> TargetVelocity:
+        return self._action_space
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Starts the next episode of the base seed (``seed`` sets a new base
+        seed and starts its first episode); ``options={"scenario_seed": s}``
+        plays scenario ``s`` exactly (e.g. one of ``hsam.scenario_seeds``)."""
+        if seed is not None:
+            self._base = check_seed(seed)
+            self._episode = 0
+        scenario = (options or {}).get("scenario_seed")
+        if scenario is None:
+            scenario = _core.episode_seed(self._base, self._episode)
+            self._episode += 1
+        self._sim.reset(check_seed(scenario, "options['scenario_seed']"))
+        self.agents = list(self.possible_agents)
+        obs, needs = self._observe()
+        infos = {a: {"needs_decision": bool(needs[i]), "scenario_seed": self._sim.scenario_seed} for i, a in enumerate(self.agents)}
+        return obs, infos
+
+    def _observe(self):
+        obs, needs, self._state = self._sim.observe()
+        arrays = [obs[k] for k in OBS_KEYS]
+        return {a: dict(zip(OBS_KEYS, (x[i] for x in arrays))) for i, a in enumerate(self.possible_agents)}, needs
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise ValueError("step: the episode is over; call reset()")
+        targets, velocities = actions_to_arrays(actions, self.agents, self._keep)
+        rewards, terminated, truncated, events, conflicts = self._sim.step(targets, velocities)
+        obs, needs = self._observe()
+        infos = {a: {"needs_decision": bool(needs[i]), "target_conflict": bool(conflicts[i]), "events": []} for i, a in enumerate(self.agents)}
+        for robot, kind, other, distance in events:
+            event = {"type": kind, "index": other}
+            if kind == "discomfort":
+                event["distance"] = distance
+            for i, a in enumerate(self.agents):
+                if robot in (-1, i):
+                    infos[a]["events"].append(event)
+        if terminated or truncated:
+            episode = json.loads(self._sim.episode_metrics_json())
+            for a in self.agents:
+                infos[a]["episode"] = episode
+        agents = self.agents
+        if terminated or truncated:
+            self.agents = []
+        return (
+            obs,
+            {a: float(rewards[i]) for i, a in enumerate(agents)},
+            {a: bool(terminated) for a in agents},
+            {a: bool(truncated) for a in agents},
+            infos,
+        )
+
+    def state(self) -> np.ndarray:
+        """The global state (the centralised critic's input): ``[time / t_max]``,
+        then per robot, pedestrian and POI slot its world-frame features."""
+        return self._state
+
+    def render(self):
+        return self._sim.render(self.render_size)
+
+    def close(self):
+        pass

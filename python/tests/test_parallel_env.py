@@ -1,0 +1,103 @@
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test
+
+import hsam
+from helpers import masked_random_actions, same
+
+
+@pytest.mark.parametrize("config", hsam.shipped_configs())
+def test_parallel_api(config):
+    parallel_api_test(hsam.parallel_env(config, seed=3), num_cycles=1000)
+
+
+def test_observations_lie_in_their_spaces_along_whole_episodes():
+    env = hsam.parallel_env("tiny", seed=1)
+    rng = np.random.default_rng(0)
+    steps = 0
+    for _ in range(3):
+        obs, infos = env.reset()
+        while env.agents:
+            for a in env.agents:
+                assert env.observation_space(a).contains(obs[a]), a
+                # Only "keep" is legal for a robot that needs no decision.
+                mask = obs[a]["action_mask"]
+                assert mask[-1] == 1
+                if not infos[a]["needs_decision"]:
+                    assert not mask[:-1].any()
+            assert env.state().shape == env.state_space.shape and env.state().dtype == np.float32
+            obs, rewards, term, trunc, infos = env.step(masked_random_actions(env, obs, rng))
+            assert set(rewards) == set(term) == set(trunc) == set(infos)
+            assert len(set(term.values())) == 1 and len(set(trunc.values())) == 1
+            steps += 1
+        ep = infos["robot_0"]["episode"]
+        assert ep["outcome"] in ("success", "collision", "timeout")
+    assert steps > 10
+
+
+def test_exclusive_targets_hold_along_an_episode():
+    """No unvisited POI is ever two robots' target, whatever the agents choose."""
+    env = hsam.parallel_env("3r5h10p", seed=2)
+    rng = np.random.default_rng(1)
+    obs, _ = env.reset()
+    conflicts = 0
+    while env.agents:
+        obs, _, _, _, infos = env.step(masked_random_actions(env, obs, rng))
+        targets = [t for t in env.unwrapped._sim.targets if t is not None]
+        assert len(targets) == len(set(targets))
+        conflicts += sum(i["target_conflict"] for i in infos.values())
+    assert conflicts > 0  # random choices do collide on the first step; they are dropped, not applied
+
+
+def rollout(config, seed, action_seed, episodes=2, **overrides):
+    env = hsam.parallel_env(config, seed=seed, **overrides)
+    rng = np.random.default_rng(action_seed)
+    trace = []
+    for _ in range(episodes):
+        obs, infos = env.reset()
+        trace.append((obs, infos))
+        while env.agents:
+            out = env.step(masked_random_actions(env, obs, rng))
+            obs = out[0]
+            trace.append(out)
+    return trace
+
+
+def test_same_seed_same_episodes():
+    a = rollout("tiny", 5, 9)
+    b = rollout("tiny", 5, 9)
+    assert len(a) > 20 and same(a, b)
+    assert not same(a, rollout("tiny", 6, 9)[: len(a)])
+
+
+def test_scenario_seed_option_plays_that_scenario():
+    env = hsam.parallel_env("tiny")
+    s = hsam.scenario_seeds("test", 0, 2)[1]
+    o1, i1 = env.reset(options={"scenario_seed": s})
+    env.reset()
+    o2, i2 = env.reset(options={"scenario_seed": s})
+    assert i1["robot_0"]["scenario_seed"] == s and same(o1, o2)
+
+
+def test_overrides_change_the_scene():
+    env = hsam.parallel_env("tiny", **{"sim.humans.count": 4, "sim.time_limit": 5.0})
+    obs, _ = env.reset(seed=0)
+    assert obs["robot_0"]["humans"].shape[1] == 4
+    assert env.config["time_limit"] == 5.0
+    steps = 0
+    while env.agents:
+        obs, *_ = env.step({a: {"target": env.action_space(a)["target"].n - 1, "velocity": np.zeros(2)} for a in env.agents})
+        steps += 1
+    assert steps <= 20
+
+
+def test_render_returns_an_rgb_image_of_the_current_frame():
+    env = hsam.parallel_env("tiny", seed=0, render_mode="rgb_array")
+    obs, _ = env.reset()
+    first = env.render()
+    assert first.shape == (480, 480, 3) and first.dtype == np.uint8
+    assert len(np.unique(first.reshape(-1, 3), axis=0)) > 3
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        obs, *_ = env.step(masked_random_actions(env, obs, rng))
+    assert not np.array_equal(first, env.render())
