@@ -66,33 +66,45 @@ def actions_to_arrays(actions: Any, agents: list[str], keep: int) -> tuple[np.nd
     bad entry."""
     if not isinstance(actions, dict):
         raise TypeError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")
-    extra = set(actions) - set(agents)
-    if extra:
-        raise ValueError(f"actions: {sorted(map(str, extra))} are not live agents (live: {agents})")
+    if len(actions) != len(agents):
+        extra = sorted(map(str, set(actions) - set(agents)))
+        if extra:
+            raise ValueError(f"actions: {extra} are not live agents (live: {agents})")
     n = len(agents)
-    targets = np.full(n, keep, np.int64)
-    velocities = np.zeros((n, 2), np.float64)
+    targets = np.empty(n, np.int64)
+    velocities = np.empty((n, 2), np.float64)
     for i, agent in enumerate(agents):
-        if agent not in actions:
-            raise ValueError(f"actions: no action for {agent}")
-        a = actions[agent]
-        if not isinstance(a, dict) or set(a) != {"target", "velocity"}:
+        try:
+            a = actions[agent]
+        except KeyError:
+            raise ValueError(f"actions: no action for {agent}") from None
+        if type(a) is not dict or len(a) != 2 or "target" not in a or "velocity" not in a:
             raise ValueError(f"actions[{agent!r}]: expected a dict with keys 'target' and 'velocity', got {a!r}")
         t = a["target"]
-        if isinstance(t, np.ndarray) and t.shape == ():
-            t = t[()]
-        if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, np.integer)):
-            raise TypeError(f"actions[{agent!r}]['target']: expected an int, got {type(t).__name__}")
-        if not 0 <= int(t) <= keep:
+        if type(t) is not int:
+            if isinstance(t, np.ndarray) and t.shape == ():
+                t = t[()]
+            if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, np.integer)):
+                raise TypeError(f"actions[{agent!r}]['target']: expected an int, got {type(t).__name__}")
+            t = int(t)
+        if not 0 <= t <= keep:
             raise ValueError(f"actions[{agent!r}]['target']: expected 0..={keep} (0..{keep} a POI slot, {keep} = keep), got {t}")
-        targets[i] = int(t)
-        v = np.asarray(a["velocity"])
+        targets[i] = t
+        v = a["velocity"]
+        if type(v) is not np.ndarray:
+            v = np.asarray(v)
         if v.dtype.kind not in "fiu":
             raise TypeError(f"actions[{agent!r}]['velocity']: expected numbers, got dtype {v.dtype}")
         if v.shape != (2,):
             raise ValueError(f"actions[{agent!r}]['velocity']: expected shape (2,), got {v.shape}")
         velocities[i] = v
     return targets, velocities
+
+
+def per_agent(obs: dict, agents: list[str]) -> dict:
+    """Stacked arrays ``[robots, ...]`` into ``{agent: {key: view}}``."""
+    rows = [list(obs[k]) for k in OBS_KEYS]
+    return {a: dict(zip(OBS_KEYS, views)) for a, views in zip(agents, zip(*rows))}
 
 
 class HsamParallelEnv(ParallelEnv):
@@ -144,8 +156,7 @@ class HsamParallelEnv(ParallelEnv):
 
     def _observe(self):
         obs, needs, self._state = self._sim.observe()
-        arrays = [obs[k] for k in OBS_KEYS]
-        return {a: dict(zip(OBS_KEYS, (x[i] for x in arrays))) for i, a in enumerate(self.possible_agents)}, needs
+        return per_agent(obs, self.possible_agents), needs
 
     def step(self, actions: dict):
         if not self.agents:

@@ -9,7 +9,7 @@ from typing import Any, Callable
 import numpy as np
 
 from . import _core
-from .env import OBS_KEYS, HsamParallelEnv, actions_to_arrays, check_seed
+from .env import HsamParallelEnv, actions_to_arrays, check_seed, per_agent
 
 
 class BaselinePolicy:
@@ -80,9 +80,7 @@ def evaluate(
         keep = probe.shapes[5]
 
         def adapter(obs, needs, state):
-            arrays = [obs[k] for k in OBS_KEYS]
-            per_agent = {a: dict(zip(OBS_KEYS, (x[i] for x in arrays))) for i, a in enumerate(agents)}
-            return actions_to_arrays(policy(per_agent), agents, keep)
+            return actions_to_arrays(policy(per_agent(obs, agents)), agents, keep)
 
         label = getattr(policy, "__name__", type(policy).__name__)
         summary, eps = _core.evaluate_adapter(str(config), items, adapter, label, episodes, seed, split)

@@ -58,8 +58,9 @@ class VecEnv:
         """Returns ``(obs, rewards [E, R], terminated [E], truncated [E],
         infos)``; infos: ``needs_decision``, ``state``, ``target_conflict``
         ``[E, R]`` (a choice dropped because a lower-index robot took that POI
-        on the same step), ``final_obs`` / ``final_state`` / ``_final_obs``,
-        and ``episode``: ``[E]`` arrays ``done``, ``allocation_score``,
+        on the same step), ``_final_obs [E]`` (the episode ended), and, on
+        steps where one ended, ``final_obs`` / ``final_state`` (stacked like
+        ``obs``, zeros in the other rows); ``episode``: ``[E]`` arrays ``done``, ``allocation_score``,
         ``social_score``, ``outcome`` (0 success, 1 collision, 2 timeout, -1
         running), ``scenario_seed`` of the ended episodes."""
         if not self._ready:
@@ -68,16 +69,9 @@ class VecEnv:
         t = _array(targets, "iu", np.int64, "targets", (e, r))
         v = _array(velocities, "fiu", np.float64, "velocities", (e, r, 2))
         obs, needs, state, rewards, terminated, truncated, conflicts, final, ended = self._vec.step(t, v)
-        final_obs, _, final_state = final
-        infos = {
-            "needs_decision": needs,
-            "state": state,
-            "target_conflict": conflicts,
-            "final_obs": final_obs,
-            "final_state": final_state,
-            "_final_obs": ended["done"],
-            "episode": ended,
-        }
+        infos = {"needs_decision": needs, "state": state, "target_conflict": conflicts, "_final_obs": ended["done"], "episode": ended}
+        if final is not None:
+            infos["final_obs"], _, infos["final_state"] = final
         return obs, rewards, terminated, truncated, infos
 
     def close(self):

@@ -29,6 +29,7 @@ def test_vec_env_equals_single_envs_step_for_step():
         targets = np.array([[rng.choice(np.flatnonzero(vobs["action_mask"][k, i])) for i in range(len(agents))] for k in range(n)])
         vel = rng.uniform(-1.0, 1.0, (n, len(agents), 2))
         vobs, vrew, vterm, vtrunc, vinfo = vec.step(targets, vel)
+        assert ("final_obs" in vinfo) == bool(vinfo["_final_obs"].any())
         for k in range(n):
             o, r, te, tr, inf = singles[k].step({a: {"target": targets[k, i], "velocity": vel[k, i]} for i, a in enumerate(agents)})
             assert [np.float32(r[a]) for a in agents] == list(vrew[k])
@@ -60,7 +61,7 @@ SCRIPT = textwrap.dedent(
         t = np.full((16, 3), vec.num_pois)
         v = rng.uniform(-1, 1, (16, 3, 2))
         obs, rew, term, trunc, info = vec.step(t, v)
-        for x in (*obs.values(), rew, term, trunc, info["state"], *info["final_obs"].values()):
+        for x in (*obs.values(), rew, term, trunc, info["state"], *info.get("final_obs", {}).values()):
             h.update(np.ascontiguousarray(x).tobytes())
     print(h.hexdigest())
     """

@@ -40,17 +40,24 @@ impl Sizes {
     }
 }
 
+/// Masks go to Python as int8 (gymnasium's `MultiBinary`).
+fn copy_mask(out: &mut [i8], mask: &[bool]) {
+    for (o, &m) in out.iter_mut().zip(mask) {
+        *o = i8::from(m);
+    }
+}
+
 /// Observations of `envs` envs × `robots` robots, and their global states.
 pub struct ObsBuf {
     sizes: Sizes,
     envs: usize,
     robots: Vec<f32>,
-    robot_mask: Vec<bool>,
+    robot_mask: Vec<i8>,
     humans: Vec<f32>,
-    human_mask: Vec<bool>,
+    human_mask: Vec<i8>,
     pois: Vec<f32>,
-    poi_mask: Vec<bool>,
-    action_mask: Vec<bool>,
+    poi_mask: Vec<i8>,
+    action_mask: Vec<i8>,
     needs_decision: Vec<bool>,
     state: Vec<f32>,
 }
@@ -58,12 +65,12 @@ pub struct ObsBuf {
 /// One env's part of an [`ObsBuf`].
 pub struct ObsChunk<'a> {
     robots: &'a mut [f32],
-    robot_mask: &'a mut [bool],
+    robot_mask: &'a mut [i8],
     humans: &'a mut [f32],
-    human_mask: &'a mut [bool],
+    human_mask: &'a mut [i8],
     pois: &'a mut [f32],
-    poi_mask: &'a mut [bool],
-    action_mask: &'a mut [bool],
+    poi_mask: &'a mut [i8],
+    action_mask: &'a mut [i8],
     needs_decision: &'a mut [bool],
     state: &'a mut [f32],
 }
@@ -75,12 +82,12 @@ impl ObsBuf {
             sizes,
             envs,
             robots: vec![0.0; n * sizes.robot_rows()],
-            robot_mask: vec![false; n * sizes.robot_mask()],
+            robot_mask: vec![0; n * sizes.robot_mask()],
             humans: vec![0.0; n * sizes.human_rows()],
-            human_mask: vec![false; n * sizes.human_mask()],
+            human_mask: vec![0; n * sizes.human_mask()],
             pois: vec![0.0; n * sizes.poi_rows()],
-            poi_mask: vec![false; n * sizes.layout.poi_capacity],
-            action_mask: vec![false; n * sizes.targets()],
+            poi_mask: vec![0; n * sizes.layout.poi_capacity],
+            action_mask: vec![0; n * sizes.targets()],
             needs_decision: vec![false; n],
             state: vec![0.0; envs * sizes.layout.state_len()],
         }
@@ -115,6 +122,19 @@ impl ObsBuf {
             .collect()
     }
 
+    /// Copies this one-env buffer into `out` (an env's chunk of a buffer of the same sizes).
+    pub fn copy_into(&self, out: ObsChunk<'_>) {
+        out.robots.copy_from_slice(&self.robots);
+        out.robot_mask.copy_from_slice(&self.robot_mask);
+        out.humans.copy_from_slice(&self.humans);
+        out.human_mask.copy_from_slice(&self.human_mask);
+        out.pois.copy_from_slice(&self.pois);
+        out.poi_mask.copy_from_slice(&self.poi_mask);
+        out.action_mask.copy_from_slice(&self.action_mask);
+        out.needs_decision.copy_from_slice(&self.needs_decision);
+        out.state.copy_from_slice(&self.state);
+    }
+
     /// The arrays as a dict of numpy arrays shaped `lead + per-robot shape`
     /// (`lead` = `[robots]` or `[envs, robots]`), the decision flags shaped
     /// `lead`, and the global states shaped `lead[..-1] + [state_len]`.
@@ -123,23 +143,18 @@ impl ObsBuf {
         let shape = |rest: &[usize]| -> Vec<usize> { lead.iter().chain(rest).copied().collect() };
         let d = PyDict::new(py);
         d.set_item("robots", PyArray1::from_vec(py, self.robots).reshape(shape(&[l.history, l.robot_capacity, l.robot_features()]))?)?;
-        d.set_item("robot_mask", mask(py, self.robot_mask).reshape(shape(&[l.history, l.robot_capacity]))?)?;
+        d.set_item("robot_mask", PyArray1::from_vec(py, self.robot_mask).reshape(shape(&[l.history, l.robot_capacity]))?)?;
         d.set_item("humans", PyArray1::from_vec(py, self.humans).reshape(shape(&[l.history, l.human_capacity, HUMAN_FEATURES]))?)?;
-        d.set_item("human_mask", mask(py, self.human_mask).reshape(shape(&[l.history, l.human_capacity]))?)?;
+        d.set_item("human_mask", PyArray1::from_vec(py, self.human_mask).reshape(shape(&[l.history, l.human_capacity]))?)?;
         d.set_item("pois", PyArray1::from_vec(py, self.pois).reshape(shape(&[l.poi_capacity, POI_FEATURES]))?)?;
-        d.set_item("poi_mask", mask(py, self.poi_mask).reshape(shape(&[l.poi_capacity]))?)?;
-        d.set_item("action_mask", mask(py, self.action_mask).reshape(shape(&[l.poi_capacity + 1]))?)?;
+        d.set_item("poi_mask", PyArray1::from_vec(py, self.poi_mask).reshape(shape(&[l.poi_capacity]))?)?;
+        d.set_item("action_mask", PyArray1::from_vec(py, self.action_mask).reshape(shape(&[l.poi_capacity + 1]))?)?;
         let needs = PyArray1::from_vec(py, self.needs_decision).reshape(shape(&[]))?.into_any();
         let state_lead = &lead[..lead.len().saturating_sub(1)];
         let state_shape: Vec<usize> = state_lead.iter().copied().chain([l.state_len()]).collect();
         let state = PyArray1::from_vec(py, self.state).reshape(state_shape)?.into_any();
         Ok((d, needs, state))
     }
-}
-
-/// Masks go to Python as int8 (gymnasium's `MultiBinary`).
-fn mask(py: Python<'_>, m: Vec<bool>) -> Bound<'_, PyArray1<i8>> {
-    PyArray1::from_vec(py, m.into_iter().map(i8::from).collect())
 }
 
 /// Per-env scratch for [`write`].
@@ -161,16 +176,16 @@ pub fn write(env: &Env, sizes: &Sizes, scratch: &mut Scratch, out: ObsChunk<'_>)
     for i in 0..sizes.robots {
         observe_into(env, l, i, obs);
         out.robots[i * rr..(i + 1) * rr].copy_from_slice(&obs.robots);
-        out.robot_mask[i * rm..(i + 1) * rm].copy_from_slice(&obs.robot_mask);
+        copy_mask(&mut out.robot_mask[i * rm..(i + 1) * rm], &obs.robot_mask);
         out.humans[i * hr..(i + 1) * hr].copy_from_slice(&obs.humans);
-        out.human_mask[i * hm..(i + 1) * hm].copy_from_slice(&obs.human_mask);
+        copy_mask(&mut out.human_mask[i * hm..(i + 1) * hm], &obs.human_mask);
         out.pois[i * pr..(i + 1) * pr].copy_from_slice(&obs.pois);
-        out.poi_mask[i * pc..(i + 1) * pc].copy_from_slice(&obs.poi_mask);
+        copy_mask(&mut out.poi_mask[i * pc..(i + 1) * pc], &obs.poi_mask);
         let targets = &mut out.action_mask[i * t..(i + 1) * t];
         for (m, &legal) in targets.iter_mut().zip(&obs.action_mask) {
-            *m = obs.needs_decision && legal;
+            *m = i8::from(obs.needs_decision && legal);
         }
-        targets[pc] = true;
+        targets[pc] = 1;
         out.needs_decision[i] = obs.needs_decision;
     }
     global_state_into(env, l, &mut scratch.state);

@@ -27,6 +27,8 @@ struct Slot {
     conflicts: Vec<bool>,
     base: u64,
     episode: u64,
+    /// The last observation of the episode that just ended (until `step` returns it).
+    last: Option<ObsBuf>,
 }
 
 impl Slot {
@@ -77,6 +79,7 @@ impl VecSim {
                 conflicts: vec![false; r],
                 base: seed.wrapping_add(n),
                 episode: 0,
+                last: None,
                 env,
             });
         }
@@ -110,7 +113,7 @@ impl VecSim {
     /// next episode; its last observation comes back in `final`.
     /// Returns `(obs, needs_decision, state, rewards, terminated, truncated,
     /// conflicts, final, ended)`; `final` = `(obs, needs_decision, state)` of
-    /// the ended episodes (zeros elsewhere); `ended` a dict of `[envs]`
+    /// the ended episodes (zeros elsewhere), `None` when none ended; `ended` a dict of `[envs]`
     /// arrays: `done`, `allocation_score`, `social_score`, `outcome`
     /// (0 success, 1 collision, 2 timeout, -1 running), `scenario_seed`.
     #[allow(clippy::type_complexity)]
@@ -131,7 +134,6 @@ impl VecSim {
         let velocities: Vec<f64> = velocities.as_array().iter().copied().collect();
         let sizes = self.sizes;
         let mut buf = ObsBuf::new(sizes, e);
-        let mut fin = ObsBuf::new(sizes, e);
         let mut rewards = vec![0f32; e * r];
         let mut conflicts = vec![false; e * r];
         let mut ended = vec![Ended::default(); e];
@@ -146,10 +148,9 @@ impl VecSim {
             slots
                 .par_iter_mut()
                 .zip(buf.chunks())
-                .zip(fin.chunks())
                 .zip(rewards.par_chunks_mut(r).zip(conflicts.par_chunks_mut(r)).zip(ended.par_iter_mut()))
                 .enumerate()
-                .try_for_each(|(n, (((slot, obs), fin), ((rew, conf), end)))| {
+                .try_for_each(|(n, ((slot, obs), ((rew, conf), end)))| {
                     slot.env.step_into(&slot.action, &mut slot.outcome).map_err(|e| format!("env {n}: {e}"))?;
                     slot.fold.observe(&slot.env, &slot.outcome);
                     for (x, &y) in rew.iter_mut().zip(&slot.outcome.rewards) {
@@ -174,7 +175,11 @@ impl VecSim {
                             },
                             seed: slot.env.seed(),
                         };
-                        crate::obs::write(&slot.env, &sizes, &mut slot.scratch, fin);
+                        let mut last = ObsBuf::new(sizes, 1);
+                        for chunk in last.chunks() {
+                            crate::obs::write(&slot.env, &sizes, &mut slot.scratch, chunk);
+                        }
+                        slot.last = Some(last);
                         slot.start(slot.episode + 1).map_err(|e| format!("env {n}: {e}"))?;
                     }
                     crate::obs::write(&slot.env, &sizes, &mut slot.scratch, obs);
@@ -184,7 +189,18 @@ impl VecSim {
         .map_err(PyRuntimeError::new_err)?;
         let lead = [e, r];
         let (obs, needs, state) = buf.into_py(py, &lead)?;
-        let (fobs, fneeds, fstate) = fin.into_py(py, &lead)?;
+        // The ended episodes' last observations, stacked like `obs` (zeros elsewhere), only when some ended.
+        let fin = if ended.iter().any(|x| x.done) {
+            let mut fin = ObsBuf::new(sizes, e);
+            for (slot, chunk) in self.slots.iter_mut().zip(fin.chunks()) {
+                if let Some(last) = slot.last.take() {
+                    last.copy_into(chunk);
+                }
+            }
+            Some(fin.into_py(py, &lead)?)
+        } else {
+            None
+        };
         let info = PyDict::new(py);
         info.set_item("done", PyArray1::from_vec(py, ended.iter().map(|x| x.done).collect()))?;
         info.set_item(
@@ -205,7 +221,7 @@ impl VecSim {
             PyArray1::from_vec(py, ended.iter().map(|x| x.terminated).collect()),
             PyArray1::from_vec(py, ended.iter().map(|x| x.truncated).collect()),
             PyArray1::from_vec(py, conflicts).reshape(lead)?,
-            (fobs, fneeds, fstate),
+            fin,
             info,
         );
         out.into_pyobject(py)
