@@ -5,7 +5,9 @@ Measures, on one config (default 5r10h20p):
                 actions (velocities from a pre-drawn block; a random legal
                 target on decision steps, keep otherwise), whole episodes;
   parallel_env+sample  the same with gymnasium's space.sample(mask=...) per agent;
-  VecEnv        hsam.VecEnv(num_envs=64) with the same kind of random actions, vectorised.
+  VecEnv        hsam.VecEnv(num_envs=64) with the same kind of random actions, vectorised;
+  VecEnv drive  the same envs, robots driving at 1 m/s straight to their (random) targets, so
+                that they leave the crowd as hsam bench sim's ORCA robots do.
 Prints one JSON line. Usage: python benches/python_env.py [--config C] [--seconds S]
 """
 
@@ -47,7 +49,7 @@ def parallel_env_rate(config, seconds, sample):
     return steps / (time.perf_counter() - t0)
 
 
-def vec_env_rate(config, seconds, num_envs):
+def vec_env_rate(config, seconds, num_envs, drive=False):
     vec = hsam.VecEnv(config, num_envs, 0)
     obs, infos = vec.reset()
     rng = np.random.default_rng(0)
@@ -62,7 +64,14 @@ def vec_env_rate(config, seconds, num_envs):
             mask = obs["action_mask"].reshape(-1, keep + 1)[rows, :keep].astype(bool)
             pick = np.where(mask, rng.random(mask.shape), -1.0).argmax(-1)
             targets.reshape(-1)[rows] = np.where(mask.any(-1), pick, keep)
-        obs, _, _, _, infos = vec.step(targets, block[k % 64])
+        if drive:
+            # Head for the current target at 1 m/s (the ego robot's target offset, current frame).
+            d = obs["robots"][:, :, -1, 0, 5:7].astype(np.float64)
+            n = np.linalg.norm(d, axis=-1, keepdims=True)
+            v = np.where(n > 1e-9, d / np.maximum(n, 1e-9), 0.0)
+        else:
+            v = block[k % 64]
+        obs, _, _, _, infos = vec.step(targets, v)
         steps += num_envs
         k += 1
     return steps / (time.perf_counter() - t0)
@@ -79,6 +88,7 @@ def main():
         "parallel_env_steps_per_s": parallel_env_rate(a.config, a.seconds, False),
         "parallel_env_sample_steps_per_s": parallel_env_rate(a.config, a.seconds, True),
         "vec_env_steps_per_s": vec_env_rate(a.config, a.seconds, a.num_envs),
+        "vec_env_drive_steps_per_s": vec_env_rate(a.config, a.seconds, a.num_envs, drive=True),
         "num_envs": a.num_envs,
     }
     print(json.dumps(out))

@@ -135,3 +135,40 @@ def test_vec_env_bad_arrays():
     nan[0, 1, 0] = np.inf
     with pytest.raises(ValueError, match="env 0: robot_1.*not finite"):
         vec.step(t, nan)
+
+
+def test_raw_extension_calls_raise_instead_of_panicking():
+    """The extension itself (hsam._core), below the Python checks."""
+    from hsam import _core
+
+    sim = _core.Sim("tiny", [], True)
+    sim.reset(0)
+    errors = (ValueError, TypeError, OverflowError)
+    for targets, velocities in [
+        (np.zeros(2), np.zeros((2, 2))),
+        (np.zeros(3, np.int64), np.zeros((2, 2))),
+        (np.zeros(2, np.int64), np.zeros((2, 3))),
+        (np.zeros(2, np.int64), np.zeros(4)),
+        (np.full(2, 2**40, np.int64), np.zeros((2, 2))),
+        (np.full(2, -(2**40), np.int64), np.zeros((2, 2))),
+        ("x", None),
+    ]:
+        with pytest.raises(errors):
+            sim.step(targets, velocities)
+    for size in (10, 5000, -1, 2**40):
+        with pytest.raises(errors):
+            sim.render(size)
+    with pytest.raises(errors):
+        sim.reset(-1)
+    with pytest.raises(ValueError, match="still running"):
+        sim.episode_metrics_json()
+    vec = _core.VecSim("tiny", [], 2, 0)
+    vec.reset()
+    with pytest.raises(errors):
+        vec.step(np.zeros((2, 2), np.int32), np.zeros((2, 2, 2)))
+    with pytest.raises(errors):
+        vec.step(np.zeros((2, 2), np.int64), np.zeros((2, 2, 2), np.float32))
+    with pytest.raises(errors):
+        _core.Sim("tiny", [("sim.humans.count", [1, object()])], False)
+    with pytest.raises(errors):
+        _core.Sim("tiny", [("sim.humans.count",)], False)
