@@ -11,7 +11,7 @@ use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 
 use crate::obs::{ObsBuf, Scratch, Sizes};
-use crate::sim::{Sim, contiguous, contiguous2};
+use crate::sim::{Sim, flat};
 
 fn method(name: &str) -> PyResult<Method> {
     Method::from_str(name).map_err(|e| PyValueError::new_err(format!("method: {e}")))
@@ -131,7 +131,7 @@ impl Controller for PyController {
             let (obs, needs, state) = buf.into_py(py, &[n])?;
             let out = self.adapter.call1(py, (obs, needs, state))?;
             let (t, v): (PyReadonlyArray1<'_, i64>, PyReadonlyArray2<'_, f64>) = out.extract(py)?;
-            Ok((contiguous(&t, &[n], "targets")?, contiguous2(&v, &[n, 2], "velocities")?))
+            Ok((flat(&t, &[n], "targets")?, flat(&v, &[n, 2], "velocities")?))
         });
         let (targets, velocities) = result.map_err(|e| {
             let msg = e.to_string();

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use hsam_baselines::BaselineConfig;
 use hsam_eval::{MetricsFold, Trajectory};
 use hsam_sim::{Action, Env, StepOutcome};
-use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -92,8 +92,8 @@ impl Sim {
             return Err(PyValueError::new_err("step: the episode is over; call reset()"));
         }
         let n = self.sizes.robots;
-        let targets = contiguous(&targets, &[n], "targets")?;
-        let velocities = contiguous2(&velocities, &[n, 2], "velocities")?;
+        let targets = flat(&targets, &[n], "targets")?;
+        let velocities = flat(&velocities, &[n, 2], "velocities")?;
         act::fill(&self.env, &targets, &velocities, &mut self.action, &mut self.conflicts).map_err(PyValueError::new_err)?;
         self.env.step_into(&self.action, &mut self.outcome).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
         self.fold.observe(&self.env, &self.outcome);
@@ -180,16 +180,12 @@ impl Sim {
     }
 }
 
-/// A contiguous copy of a 1-d array of the expected shape.
-pub(crate) fn contiguous<T: numpy::Element + Copy>(a: &PyReadonlyArray1<'_, T>, shape: &[usize], name: &str) -> PyResult<Vec<T>> {
-    if a.shape() != shape {
-        return Err(PyValueError::new_err(format!("{name}: expected shape {shape:?}, got {:?}", a.shape())));
-    }
-    Ok(a.as_array().iter().copied().collect())
-}
-
-/// A contiguous copy of a 2-d array of the expected shape.
-pub(crate) fn contiguous2<T: numpy::Element + Copy>(a: &PyReadonlyArray2<'_, T>, shape: &[usize], name: &str) -> PyResult<Vec<T>> {
+/// A contiguous copy of an array of the expected shape (`name` in the error).
+pub(crate) fn flat<T: numpy::Element + Copy, D: numpy::ndarray::Dimension>(
+    a: &PyReadonlyArray<'_, T, D>,
+    shape: &[usize],
+    name: &str,
+) -> PyResult<Vec<T>> {
     if a.shape() != shape {
         return Err(PyValueError::new_err(format!("{name}: expected shape {shape:?}, got {:?}", a.shape())));
     }

@@ -3,7 +3,7 @@
 
 use hsam_eval::{MetricsFold, Outcome, Split, scenario_seed};
 use hsam_sim::{Action, Env, StepOutcome};
-use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods};
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -124,14 +124,8 @@ impl VecSim {
         velocities: PyReadonlyArray3<'py, f64>,
     ) -> PyResult<Bound<'py, pyo3::types::PyTuple>> {
         let (e, r) = (self.slots.len(), self.sizes.robots);
-        if targets.shape() != [e, r] {
-            return Err(PyValueError::new_err(format!("targets: expected shape [{e}, {r}], got {:?}", targets.shape())));
-        }
-        if velocities.shape() != [e, r, 2] {
-            return Err(PyValueError::new_err(format!("velocities: expected shape [{e}, {r}, 2], got {:?}", velocities.shape())));
-        }
-        let targets: Vec<i64> = targets.as_array().iter().copied().collect();
-        let velocities: Vec<f64> = velocities.as_array().iter().copied().collect();
+        let targets = crate::sim::flat(&targets, &[e, r], "targets")?;
+        let velocities = crate::sim::flat(&velocities, &[e, r, 2], "velocities")?;
         let sizes = self.sizes;
         let mut buf = ObsBuf::new(sizes, e);
         let mut rewards = vec![0f32; e * r];
