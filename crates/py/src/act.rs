@@ -13,7 +13,8 @@ pub fn fill(env: &Env, targets: &[i64], velocities: &[f64], action: &mut Action,
     let n = env.robots().len();
     let keep = env.config().capacities().2 as i64;
     action.clear(n);
-    let none = Action::zeros(n);
+    // No new targets: `may_target` then judges against the robots' current targets only (no allocation).
+    let current_only = Action::default();
     for i in 0..n {
         let (vx, vy) = (velocities[2 * i], velocities[2 * i + 1]);
         if !vx.is_finite() || !vy.is_finite() {
@@ -32,7 +33,7 @@ pub fn fill(env: &Env, targets: &[i64], velocities: &[f64], action: &mut Action,
         if !env.robots()[i].needs_decision {
             return Err(format!("robot_{i}: target {t} given, but the robot needs no decision this step (give {keep} = keep)"));
         }
-        if !env.may_target(i, poi, &none) {
+        if !env.may_target(i, poi, &current_only) {
             return Err(format!("robot_{i}: target {t} is not allowed (visited, absent, or another robot's target; see action_mask)"));
         }
         if env.may_target(i, poi, action) {
