@@ -143,7 +143,7 @@ fn smoke_render_check_config_bench() {
 
 #[test]
 fn help_on_every_subcommand() {
-    for sub in ["eval", "render", "bench", "check-config"] {
+    for sub in ["reproduce", "eval", "render", "bench", "check-config"] {
         let o = hsam(&[sub, "--help"]);
         assert!(o.status.success() && !o.stdout.is_empty(), "{sub}");
     }
@@ -394,4 +394,56 @@ fn smoke_bench_train_variants_and_profile() {
             assert!(stages.contains(&s), "{s} missing from {stages:?}");
         }
     }
+}
+
+#[test]
+fn smoke_reproduce_writes_table_and_figure_and_refuses_wrong_checkpoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("repro");
+    let o = hsam(&["reproduce", "--quiet", "--episodes", "1", "--out", out.to_str().unwrap()]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    for row in [
+        "| RTA-A* |",
+        "| RTA-ORCA |",
+        "| RTA-SAMARL |",
+        "| MLP-SAMARL |",
+        "| Hyper-SAMARL |",
+        "| Hungarian-ORCA (ours, not in the paper) |",
+    ] {
+        assert!(stdout.contains(row), "{row} missing:\n{stdout}");
+    }
+    // The paper's values beside ours; learned rows without a shipped checkpoint say so.
+    assert!(stdout.contains("(93)") && stdout.contains("(82)"), "{stdout}");
+    assert!(stdout.contains("no checkpoint (95)"), "{stdout}");
+    assert!(stdout.contains("`checkpoints/3r5h10p/mlp-samarl`") && stdout.contains("1,003,520 env steps"), "{stdout}");
+    let shipped =
+        ["hyper-samarl", "mlp-samarl", "rta-samarl"].iter().filter(|m| root().join("checkpoints/3r5h10p").join(m).exists()).count();
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 3 * hsam_baselines::Method::ALL.len() + shipped, "{csv}");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.starts_with("# hsam reproduce") && report.contains("### 5r10h20p: all metrics"));
+    assert_eq!(&std::fs::read(out.join("table1.png")).unwrap()[1..4], b"PNG");
+    assert!(std::fs::read_to_string(out.join("table1.svg")).unwrap().contains("the paper"));
+
+    // A checkpoint under another method's name, and one trained on other scenarios, are refused by name.
+    let ckpts = dir.path().join("ckpts");
+    let mislabelled = ckpts.join("3r5h10p/hyper-samarl");
+    std::fs::create_dir_all(&mislabelled).unwrap();
+    for f in ["checkpoint.json", "checkpoint.safetensors"] {
+        std::fs::copy(root().join("checkpoints/3r5h10p/mlp-samarl").join(f), mislabelled.join(f)).unwrap();
+    }
+    let args = ["reproduce", "--quiet", "--episodes", "1", "--checkpoints", ckpts.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    let o = hsam(&args);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("hyper-samarl") && err.contains("holds a mlp-samarl policy"), "{err}");
+    let elsewhere = ckpts.join("3r5h10p/mlp-samarl");
+    std::fs::rename(&mislabelled, &elsewhere).unwrap();
+    let json = elsewhere.join("checkpoint.json");
+    let mut meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    meta["sim"]["humans"]["speed_max"] = 1.4.into();
+    std::fs::write(&json, serde_json::to_string(&meta).unwrap()).unwrap();
+    let o = hsam(&args);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("configs/3r5h10p.toml at `sim.humans.speed_max`"), "{err}");
 }

@@ -3,6 +3,7 @@
 //! report tables (Markdown, CSV, JSON as strings; the CLI writes files).
 
 pub mod metrics;
+pub mod paper;
 pub mod report;
 
 use hsam_sim::{Action, Controller, ControllerError, DVec2, Env, SimConfig, SimError, StepOutcome};

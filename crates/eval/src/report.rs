@@ -5,7 +5,8 @@ use std::fmt::Write as _;
 
 use crate::metrics::{EpisodeMetrics, Stat, Summary};
 
-fn cell(s: &Stat, digits: usize) -> String {
+/// `mean ± ci95` with `digits` decimals; `–` for an undefined mean.
+pub fn cell(s: &Stat, digits: usize) -> String {
     if s.mean.is_nan() { "–".to_string() } else { format!("{:.*} ± {:.*}", digits, s.mean, digits, s.ci95) }
 }
 
@@ -23,6 +24,20 @@ fn unique<'a>(items: impl Iterator<Item = &'a str>) -> Vec<&'a str> {
 /// Markdown report: Table I (methods × configs, AS and SS with 95 % CIs),
 /// then one detail table per config with every aggregate.
 pub fn markdown(summaries: &[Summary], labels: &dyn Fn(&str) -> String) -> String {
+    format!("{}{}", table(summaries, labels), details(summaries, labels))
+}
+
+/// The episode count of each config, as `3r5h10p: 500, ...`.
+pub fn episode_counts(summaries: &[Summary]) -> String {
+    unique(summaries.iter().map(|s| s.config.as_str()))
+        .iter()
+        .filter_map(|c| summaries.iter().find(|s| s.config == *c).map(|s| format!("{c}: {}", s.episodes)))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Table I alone: methods × configs, AS and SS with 95 % CIs.
+pub fn table(summaries: &[Summary], labels: &dyn Fn(&str) -> String) -> String {
     let methods = unique(summaries.iter().map(|s| s.method.as_str()));
     let configs = unique(summaries.iter().map(|s| s.config.as_str()));
     let find = |m: &str, c: &str| summaries.iter().find(|s| s.method == m && s.config == c);
@@ -47,12 +62,16 @@ pub fn markdown(summaries: &[Summary], labels: &dyn Fn(&str) -> String) -> Strin
         }
         let _ = writeln!(out);
     }
-    let episodes = unique(summaries.iter().map(|s| s.config.as_str()))
-        .iter()
-        .filter_map(|c| summaries.iter().find(|s| s.config == *c).map(|s| format!("{c}: {}", s.episodes)))
-        .collect::<Vec<_>>()
-        .join(", ");
-    let _ = writeln!(out, "\nEpisodes per method and config: {episodes}.");
+    let _ = writeln!(out, "\nEpisodes per method and config: {}.", episode_counts(summaries));
+    out
+}
+
+/// One table per config with every aggregate of every method.
+pub fn details(summaries: &[Summary], labels: &dyn Fn(&str) -> String) -> String {
+    let methods = unique(summaries.iter().map(|s| s.method.as_str()));
+    let configs = unique(summaries.iter().map(|s| s.config.as_str()));
+    let find = |m: &str, c: &str| summaries.iter().find(|s| s.method == m && s.config == c);
+    let mut out = String::new();
     for c in &configs {
         let _ = writeln!(out, "\n### {c}: all metrics\n");
         let _ = writeln!(

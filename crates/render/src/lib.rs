@@ -3,6 +3,7 @@
 //! read-out) and an SVG of the whole trajectory. Returns bytes / strings; the
 //! CLI writes the files.
 
+pub mod bars;
 pub mod plot;
 
 use hsam_eval::Trajectory;

@@ -20,13 +20,15 @@ pub enum PlotError {
     Png(#[from] png::EncodingError),
 }
 
-const COLORS: [RGBColor; 6] = [
+pub(crate) const COLORS: [RGBColor; 8] = [
     RGBColor(40, 112, 200),
     RGBColor(210, 60, 50),
     RGBColor(60, 160, 80),
     RGBColor(140, 63, 194),
     RGBColor(240, 160, 30),
     RGBColor(27, 158, 158),
+    RGBColor(120, 120, 120),
+    RGBColor(150, 90, 40),
 ];
 
 /// (x, mean, min, max) at each index shared by all runs of a curve.
@@ -111,16 +113,19 @@ pub fn steps_label(x: f64) -> String {
     }
 }
 
-fn register_font() {
+pub(crate) fn register_font() {
     // DejaVu Sans, shipped by the `dejavu` crate: no system fonts needed.
     let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
 }
 
-/// The curves as a PNG image.
-pub fn png(curves: &[Curve], title: &str, y_label: &str, size: (u32, u32)) -> Result<Vec<u8>, PlotError> {
+/// Draws with `draw` on a `size` bitmap and encodes it as PNG.
+pub(crate) fn png_of<F>(size: (u32, u32), draw: F) -> Result<Vec<u8>, PlotError>
+where
+    F: FnOnce(DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), PlotError>,
+{
     register_font();
     let mut buf = vec![0u8; (size.0 * size.1 * 3) as usize];
-    draw(BitMapBackend::with_buffer(&mut buf, size).into_drawing_area(), curves, title, y_label)?;
+    draw(BitMapBackend::with_buffer(&mut buf, size).into_drawing_area())?;
     let mut out = Vec::new();
     {
         let mut enc = png::Encoder::new(&mut out, size.0, size.1);
@@ -131,12 +136,25 @@ pub fn png(curves: &[Curve], title: &str, y_label: &str, size: (u32, u32)) -> Re
     Ok(out)
 }
 
-/// The curves as an SVG document.
-pub fn svg(curves: &[Curve], title: &str, y_label: &str, size: (u32, u32)) -> Result<String, PlotError> {
+/// Draws with `draw` on a `size` SVG document.
+pub(crate) fn svg_of<F>(size: (u32, u32), draw: F) -> Result<String, PlotError>
+where
+    F: FnOnce(DrawingArea<SVGBackend<'_>, plotters::coord::Shift>) -> Result<(), PlotError>,
+{
     register_font();
     let mut s = String::new();
-    draw(SVGBackend::with_string(&mut s, size).into_drawing_area(), curves, title, y_label)?;
+    draw(SVGBackend::with_string(&mut s, size).into_drawing_area())?;
     Ok(s)
+}
+
+/// The curves as a PNG image.
+pub fn png(curves: &[Curve], title: &str, y_label: &str, size: (u32, u32)) -> Result<Vec<u8>, PlotError> {
+    png_of(size, |root| draw(root, curves, title, y_label))
+}
+
+/// The curves as an SVG document.
+pub fn svg(curves: &[Curve], title: &str, y_label: &str, size: (u32, u32)) -> Result<String, PlotError> {
+    svg_of(size, |root| draw(root, curves, title, y_label))
 }
 
 #[cfg(test)]

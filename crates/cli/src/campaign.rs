@@ -1,0 +1,348 @@
+//! `hsam campaign PLAN.toml`: a training campaign that survives restarts.
+//! The plan lists runs (config × method × seed × budget); each start
+//! resumes every unfinished run from its checkpoint (or starts it), at most
+//! `jobs` side by side as `hsam train` child processes with one libtorch
+//! thread each, their output appended to `<run>/train.out`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use hsam_policy::LearnedMethod;
+use serde::Deserialize;
+
+use crate::files::{Experiment, checkpoint_paths, read_checkpoint_meta};
+use crate::train_cmd::{Init, parse_init};
+
+#[derive(Args)]
+pub struct CampaignArgs {
+    /// The plan (TOML): `out`, `jobs` and one `[[run]]` table per run.
+    #[arg(value_name = "PLAN")]
+    plan: PathBuf,
+    /// Print each run's state and what a start would do; start nothing.
+    #[arg(long)]
+    dry_run: bool,
+}
+
+/// The plan file as written.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlanFile {
+    /// Directory of the run directories (relative to the plan file).
+    out: PathBuf,
+    /// Runs side by side (each one libtorch thread).
+    jobs: usize,
+    #[serde(rename = "run")]
+    runs: Vec<RunFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RunFile {
+    /// Run directory name under `out`.
+    name: String,
+    /// Experiment file (relative to the plan file).
+    config: PathBuf,
+    method: String,
+    seed: u64,
+    /// Environment steps to train to.
+    steps: u64,
+    /// `scratch` or `imitate:METHOD`.
+    #[serde(default = "scratch")]
+    init: String,
+    /// Demonstration episodes for `imitate:METHOD`.
+    demos: Option<usize>,
+}
+
+/// `a/./b/../c` as `a/c`: `.` dropped, `..` cancelling the component before it (lexically).
+fn tidy(p: &Path) -> PathBuf {
+    use std::path::Component;
+    let mut out: Vec<Component> = Vec::new();
+    for c in p.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir if matches!(out.last(), Some(Component::Normal(_))) => {
+                out.pop();
+            }
+            c => out.push(c),
+        }
+    }
+    if out.is_empty() { PathBuf::from(".") } else { out.iter().collect() }
+}
+
+fn scratch() -> String {
+    "scratch".to_string()
+}
+
+/// One run of a checked plan.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Run {
+    pub name: String,
+    pub dir: PathBuf,
+    pub config: PathBuf,
+    pub method: LearnedMethod,
+    pub seed: u64,
+    pub steps: u64,
+    pub init: Init,
+    pub demos: Option<usize>,
+}
+
+/// A checked plan: every field valid, every config loadable, names unique.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    pub jobs: usize,
+    pub runs: Vec<Run>,
+}
+
+impl Plan {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read campaign plan {}", path.display()))?;
+        let origin = path.display();
+        let file: PlanFile = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{origin}: {}", e.to_string().trim_end()))?;
+        if file.jobs == 0 {
+            bail!("{origin}: jobs: expected at least 1 run side by side, got 0");
+        }
+        if file.runs.is_empty() {
+            bail!("{origin}: expected at least one [[run]]");
+        }
+        let base = path.parent().unwrap_or(Path::new("."));
+        let mut runs: Vec<Run> = Vec::new();
+        for (i, r) in file.runs.into_iter().enumerate() {
+            let at = format!("{origin}: run[{i}] ({:?})", r.name);
+            if r.name.is_empty() || r.name.contains(['/', '\\']) || r.name.starts_with('.') {
+                bail!("{at}: name: expected a directory name (no slashes, not starting with '.')");
+            }
+            if runs.iter().any(|q| q.name == r.name) {
+                bail!("{at}: name: used by an earlier run (names are run directories)");
+            }
+            let method = r.method.parse::<LearnedMethod>().map_err(|e| anyhow::anyhow!("{at}: method: {e}"))?;
+            let init = parse_init(&r.init).map_err(|e| anyhow::anyhow!("{at}: init: {e}"))?;
+            if r.steps == 0 {
+                bail!("{at}: steps: expected at least 1 environment step, got 0");
+            }
+            match (init, r.demos) {
+                (_, Some(0)) => bail!("{at}: demos: expected at least 1 episode, got 0"),
+                (Init::Scratch, Some(_)) => bail!("{at}: demos: only with init = \"imitate:METHOD\""),
+                _ => {}
+            }
+            let config = tidy(&base.join(&r.config));
+            Experiment::load(&config).with_context(|| format!("{at}: config"))?;
+            runs.push(Run {
+                dir: tidy(&base.join(&file.out).join(&r.name)),
+                name: r.name,
+                config,
+                method,
+                seed: r.seed,
+                steps: r.steps,
+                init,
+                demos: r.demos,
+            });
+        }
+        Ok(Self { jobs: file.jobs, runs })
+    }
+}
+
+/// Where a run stands on disk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum State {
+    /// No checkpoint yet: start it (again) from its plan entry.
+    Fresh,
+    /// A checkpoint at this many env steps, short of the budget: resume it.
+    Partial(u64),
+    /// A checkpoint at or beyond the budget.
+    Done(u64),
+}
+
+/// The run's state, checking that its checkpoint is the run the plan describes.
+pub fn state(run: &Run) -> Result<State> {
+    let (_, json) = checkpoint_paths(&run.dir);
+    if !json.exists() {
+        return Ok(State::Fresh);
+    }
+    let meta = read_checkpoint_meta(&run.dir)?;
+    if meta.state.method != run.method || meta.state.seed != run.seed {
+        bail!(
+            "{}: holds a {} run with seed {}, but the plan's run {:?} is {} with seed {}",
+            run.dir.display(),
+            meta.state.method.name(),
+            meta.state.seed,
+            run.name,
+            run.method.name(),
+            run.seed
+        );
+    }
+    let steps = meta.state.env_steps;
+    Ok(if steps >= run.steps { State::Done(steps) } else { State::Partial(steps) })
+}
+
+/// The `hsam train` arguments that take `run` from `state` towards its budget.
+pub fn train_args(run: &Run, state: State) -> Option<Vec<String>> {
+    let mut args: Vec<String> = vec!["train".into()];
+    match state {
+        State::Done(_) => return None,
+        State::Partial(_) => args.extend(["--resume".into(), run.dir.display().to_string()]),
+        State::Fresh => {
+            args.extend(["--config".into(), run.config.display().to_string(), "--method".into(), run.method.name().into()]);
+            args.extend(["--seed".into(), run.seed.to_string(), "--out".into(), run.dir.display().to_string()]);
+            args.extend(["--init".into(), run.init.to_string()]);
+            if let Some(n) = run.demos {
+                args.extend(["--demos".into(), n.to_string()]);
+            }
+        }
+    }
+    args.extend(["--steps".into(), run.steps.to_string(), "--threads".into(), "1".into(), "--quiet".into()]);
+    Some(args)
+}
+
+fn describe(state: State, budget: u64) -> String {
+    match state {
+        State::Fresh => "not started".to_string(),
+        State::Partial(s) => format!("{s} / {budget} env steps"),
+        State::Done(s) => format!("done ({s} env steps)"),
+    }
+}
+
+fn spawn(run: &Run, args: &[String]) -> Result<Child> {
+    std::fs::create_dir_all(&run.dir).with_context(|| format!("cannot create {}", run.dir.display()))?;
+    let log_path = run.dir.join("train.out");
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| format!("cannot open {}", log_path.display()))?;
+    let err = log.try_clone().with_context(|| format!("cannot open {}", log_path.display()))?;
+    let exe = std::env::current_exe().context("cannot find the hsam executable")?;
+    Command::new(exe)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(log)
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("cannot start hsam train for run {:?}", run.name))
+}
+
+pub fn campaign(a: CampaignArgs) -> Result<()> {
+    let plan = Plan::load(&a.plan)?;
+    let mut todo: Vec<(&Run, Vec<String>)> = Vec::new();
+    for run in &plan.runs {
+        let st = state(run)?;
+        let args = train_args(run, st);
+        let action = match &args {
+            None => "nothing".to_string(),
+            Some(args) => format!("hsam {}", args.join(" ")),
+        };
+        println!("{:<44} {:<28} {action}", run.name, describe(st, run.steps));
+        if let Some(args) = args {
+            todo.push((run, args));
+        }
+    }
+    if a.dry_run || todo.is_empty() {
+        return Ok(());
+    }
+    let mut queue = todo.into_iter();
+    let mut live: Vec<(&Run, Child)> = Vec::new();
+    let mut failed: Vec<String> = Vec::new();
+    loop {
+        while live.len() < plan.jobs {
+            let Some((run, args)) = queue.next() else { break };
+            eprintln!("start {} (output: {})", run.name, run.dir.join("train.out").display());
+            live.push((run, spawn(run, &args)?));
+        }
+        if live.is_empty() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_secs(1));
+        let mut k = 0;
+        while k < live.len() {
+            let status = live[k].1.try_wait().with_context(|| format!("cannot wait for run {:?}", live[k].0.name))?;
+            match status {
+                None => k += 1,
+                Some(status) => {
+                    let (run, _) = live.swap_remove(k);
+                    if status.success() {
+                        eprintln!("finished {}", run.name);
+                    } else {
+                        eprintln!("failed {} ({status}); see {}", run.name, run.dir.join("train.out").display());
+                        failed.push(run.name.clone());
+                    }
+                }
+            }
+        }
+    }
+    if !failed.is_empty() {
+        bail!("{} run(s) failed: {}", failed.len(), failed.join(", "));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn plans_are_checked_field_by_field() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "c.toml", hsam_eval::SHIPPED_CONFIGS[3].1);
+        let run = "[[run]]\nname = \"a\"\nconfig = \"c.toml\"\nmethod = \"mlp-samarl\"\nseed = 1\nsteps = 100\n";
+        let plan = Plan::load(&write(dir.path(), "p.toml", &format!("out = \"runs\"\njobs = 2\n{run}"))).unwrap();
+        assert_eq!(plan.jobs, 2);
+        assert_eq!(plan.runs[0].dir, dir.path().join("runs/a"));
+        assert_eq!(plan.runs[0].init, Init::Scratch);
+        for (body, needle) in [
+            (format!("out = \"r\"\njobs = 0\n{run}"), "jobs: expected at least 1"),
+            ("out = \"r\"\njobs = 1\n".to_string(), "missing field `run`"),
+            (format!("out = \"r\"\njobs = 1\n{run}{run}"), "name: used by an earlier run"),
+            (format!("out = \"r\"\njobs = 1\n{}", run.replace("mlp-samarl", "mlp")), "run[0] (\"a\"): method"),
+            (format!("out = \"r\"\njobs = 1\n{}", run.replace("steps = 100", "steps = 0")), "steps: expected at least 1"),
+            (format!("out = \"r\"\njobs = 1\n{run}init = \"imitate:nobody\"\n"), "init:"),
+            (format!("out = \"r\"\njobs = 1\n{run}demos = 3\n"), "demos: only with init"),
+            (format!("out = \"r\"\njobs = 1\n{}", run.replace("c.toml", "missing.toml")), "cannot read config file"),
+            (format!("out = \"r\"\njobs = 1\n{run}typo = 1\n"), "unknown field `typo`"),
+            (format!("out = \"r\"\njobs = 1\n{}", run.replace("\"a\"", "\"../a\"")), "name: expected a directory name"),
+        ] {
+            let p = write(dir.path(), "bad.toml", &body);
+            let err = format!("{:#}", Plan::load(&p).unwrap_err());
+            assert!(err.contains("bad.toml") && err.contains(needle), "{needle}: {err}");
+        }
+    }
+
+    #[test]
+    fn paths_are_tidied_lexically() {
+        assert_eq!(tidy(Path::new("results/campaign/./a")), PathBuf::from("results/campaign/a"));
+        assert_eq!(tidy(Path::new("results/campaign/../../configs/x.toml")), PathBuf::from("configs/x.toml"));
+        assert_eq!(tidy(Path::new("../x/./y")), PathBuf::from("../x/y"));
+        assert_eq!(tidy(Path::new("/a/../b")), PathBuf::from("/b"));
+        assert_eq!(tidy(Path::new("a/..")), PathBuf::from("."));
+    }
+
+    #[test]
+    fn fresh_runs_start_partial_ones_resume_done_ones_rest() {
+        let run = Run {
+            name: "a".into(),
+            dir: PathBuf::from("/x/runs/a"),
+            config: PathBuf::from("/x/c.toml"),
+            method: LearnedMethod::HyperSamarl,
+            seed: 3,
+            steps: 1000,
+            init: Init::Imitate(hsam_baselines::Method::GreedyOrca),
+            demos: Some(30),
+        };
+        let fresh = train_args(&run, State::Fresh).unwrap().join(" ");
+        assert_eq!(
+            fresh,
+            "train --config /x/c.toml --method hyper-samarl --seed 3 --out /x/runs/a --init imitate:greedy-orca --demos 30 --steps 1000 --threads 1 --quiet"
+        );
+        let partial = train_args(&run, State::Partial(500)).unwrap().join(" ");
+        assert_eq!(partial, "train --resume /x/runs/a --steps 1000 --threads 1 --quiet");
+        assert_eq!(train_args(&run, State::Done(1000)), None);
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(state(&Run { dir: dir.path().join("none"), ..run }).unwrap(), State::Fresh);
+    }
+}

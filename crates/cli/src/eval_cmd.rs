@@ -1,0 +1,247 @@
+//! `hsam eval`: methods and checkpoints on test (or validation) scenarios,
+//! and what `hsam reproduce` shares with it: playing one row, the progress
+//! bar, row labels and the report files.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use hsam_baselines::Method;
+use hsam_eval::{EpisodeMetrics, Split, Summary, report, scenario_seeds};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::files::{self, Experiment, peak_rss_mib, write_atomic};
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Experiment file (repeatable); default: the three shipped paper configs.
+    #[arg(long = "config", value_name = "FILE")]
+    configs: Vec<PathBuf>,
+    /// Method (repeatable): rta-orca, rta-astar, greedy-orca, greedy-astar, hungarian-orca; default: all.
+    #[arg(long = "method", value_name = "METHOD")]
+    methods: Vec<Method>,
+    /// Test episodes per method and config (the paper uses 500).
+    #[arg(long, default_value = "500", value_parser = crate::episode_count)]
+    episodes: usize,
+    /// Base seed of the test scenarios (test seeds never overlap training seeds).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Worker threads (default: all cores); results do not depend on it.
+    #[arg(long, value_parser = crate::thread_count)]
+    threads: Option<usize>,
+    /// Write report.md, results.csv, results.json and episodes.csv here.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// A trained run's directory (repeatable): adds its method's row. With
+    /// checkpoints and no --method, only they are evaluated; without --config,
+    /// on each checkpoint's own config.
+    #[arg(long = "checkpoint", value_name = "DIR")]
+    checkpoints: Vec<PathBuf>,
+    /// Which scenarios: `test` (reported results) or `validation` (for
+    /// choosing hyper-parameters; never choose them on test scenarios).
+    #[arg(long, value_enum, default_value = "test")]
+    split: SplitArg,
+    /// Also evaluate each Hyper-SAMARL / RTA-SAMARL checkpoint with a part
+    /// removed at inference (`hypergraph`: G* zeroed, the heads read X_ST
+    /// alone) and print the drop in AS and SS.
+    #[arg(long, value_enum)]
+    ablate: Option<Ablation>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum SplitArg {
+    Test,
+    Validation,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Ablation {
+    Hypergraph,
+}
+
+/// Suffix of the row key of a checkpoint evaluated with `--ablate hypergraph`.
+const NO_HYPERGRAPH: &str = " (no G*)";
+
+/// What plays a row: a classical method or a trained network.
+pub enum Player<'a> {
+    Classical(Method),
+    Learned(&'a hsam_policy::ActorCritic),
+}
+
+/// A report's rows: one summary per (row key, config), and every episode.
+#[derive(Default)]
+pub struct Rows {
+    pub summaries: Vec<Summary>,
+    pub episodes: Vec<(String, String, EpisodeMetrics)>,
+}
+
+impl Rows {
+    /// Plays `player` on `exp`'s scenarios `seeds` and adds the row `key`.
+    pub fn play(
+        &mut self,
+        key: &str,
+        exp: &Experiment,
+        player: Player,
+        seeds: &[u64],
+        pool: &rayon::ThreadPool,
+        bar: &ProgressBar,
+    ) -> Result<()> {
+        bar.set_prefix(format!("{key} {}", exp.sim.name));
+        let eps = match player {
+            Player::Classical(m) => pool.install(|| hsam_eval::evaluate(&exp.sim, || m.build(&exp.baselines), seeds, &|| bar.inc(1)))?,
+            Player::Learned(net) => hsam_train::evaluate_policy(net, &exp.sim, seeds, tch::Device::Cpu, &|| bar.inc(1))?,
+        };
+        self.summaries.push(Summary::of(key, &exp.sim.name, &eps));
+        self.episodes.extend(eps.into_iter().map(|e| (key.to_string(), exp.sim.name.clone(), e)));
+        Ok(())
+    }
+
+    /// Writes `report.md` (`md` under a header naming the command), `results.csv`,
+    /// `results.json` and `episodes.csv` into `dir`; returns their names.
+    pub fn write(&self, dir: &Path, title: &str, md: &str) -> Result<Vec<&'static str>> {
+        let header = format!("# {title}\n\nCommand: `{}`\n\n", command_line());
+        write_atomic(&dir.join("report.md"), format!("{header}{md}").as_bytes())?;
+        write_atomic(&dir.join("results.csv"), report::summary_csv(&self.summaries)?.as_bytes())?;
+        write_atomic(&dir.join("results.json"), report::summary_json(&self.summaries)?.as_bytes())?;
+        write_atomic(&dir.join("episodes.csv"), report::episodes_csv(&self.episodes)?.as_bytes())?;
+        Ok(vec!["report.md", "results.csv", "results.json", "episodes.csv"])
+    }
+}
+
+/// `hsam SUBCOMMAND ARGS...` as this process was called.
+fn command_line() -> String {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    format!("hsam {}", args.join(" "))
+}
+
+/// A progress bar over `total` episodes (hidden with `quiet`).
+pub fn progress_bar(total: u64, quiet: bool) -> Result<ProgressBar> {
+    let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>22} [{bar:30}] {pos}/{len} episodes, {per_sec}, eta {eta}")
+            .map_err(|e| anyhow::anyhow!("progress bar template: {e}"))?
+            .progress_chars("=> "),
+    );
+    Ok(bar)
+}
+
+/// The table label of a row key: a method's paper label (`name@dir` keeps
+/// its `@dir`), ablated rows marked.
+pub fn row_label(key: &str) -> String {
+    let (name, ablated) = key.strip_suffix(NO_HYPERGRAPH).map_or((key, false), |n| (n, true));
+    let base = name.split('@').next().unwrap_or(name);
+    let label = match (name.parse::<Method>(), base.parse::<hsam_policy::LearnedMethod>()) {
+        (Ok(m), _) => m.label().to_string(),
+        (_, Ok(l)) => name.replacen(base, l.label(), 1),
+        _ => name.to_string(),
+    };
+    if ablated { format!("{label} without G*") } else { label }
+}
+
+/// A worker pool of `threads` threads (all cores when `None`).
+pub fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new().num_threads(threads.unwrap_or(0)).build().context("cannot start worker threads")
+}
+
+pub fn eval(a: EvalArgs) -> Result<()> {
+    let mut policies = a.checkpoints.iter().map(|dir| files::load_policy(dir)).collect::<Result<Vec<_>>>()?;
+    let exps = if a.configs.is_empty() && !policies.is_empty() {
+        let mut v: Vec<Experiment> = Vec::new();
+        for p in &policies {
+            if !v.iter().any(|e| e.sim.name == p.meta.sim.name) {
+                v.push(Experiment::of_checkpoint(&p.meta));
+            }
+        }
+        v
+    } else {
+        Experiment::load_all(&a.configs)?
+    };
+    let methods = if a.methods.is_empty() && policies.is_empty() { Method::ALL.to_vec() } else { dedup(a.methods) };
+    // Row keys of the learned methods: the method name, or name@dir when repeated.
+    let learned_keys: Vec<String> = policies
+        .iter()
+        .zip(&a.checkpoints)
+        .map(|(p, dir)| {
+            let name = p.meta.state.method.name();
+            if policies.iter().filter(|q| q.meta.state.method == p.meta.state.method).count() > 1 {
+                format!("{name}@{}", dir.display())
+            } else {
+                name.to_string()
+            }
+        })
+        .collect();
+    let pool = pool(a.threads)?;
+    let split = match a.split {
+        SplitArg::Test => Split::Test,
+        SplitArg::Validation => Split::Validation,
+    };
+    let seeds = scenario_seeds(split, a.seed, a.episodes);
+    let passes = |p: &hsam_train::LoadedPolicy| {
+        if a.ablate == Some(Ablation::Hypergraph) && p.meta.state.method != hsam_policy::LearnedMethod::MlpSamarl { 2 } else { 1 }
+    };
+    let learned_passes: usize = policies.iter().map(passes).sum();
+    let bar = progress_bar((exps.len() * (methods.len() + learned_passes) * a.episodes) as u64, a.quiet)?;
+    let mut rows = Rows::default();
+    for exp in &exps {
+        for &m in &methods {
+            rows.play(m.name(), exp, Player::Classical(m), &seeds, &pool, &bar)?;
+        }
+        for (p, key) in policies.iter_mut().zip(&learned_keys) {
+            for pass in 0..passes(p) {
+                p.net.ablate_hypergraph = pass == 1;
+                let key = if pass == 1 { format!("{key}{NO_HYPERGRAPH}") } else { key.clone() };
+                rows.play(&key, exp, Player::Learned(&p.net), &seeds, &pool, &bar)?;
+            }
+            p.net.ablate_hypergraph = false;
+        }
+    }
+    let summaries = &rows.summaries;
+    let ablation_lines: Vec<String> = summaries
+        .iter()
+        .filter_map(|ab| {
+            let base = ab.method.strip_suffix(NO_HYPERGRAPH)?;
+            let full = summaries.iter().find(|s| s.method == base && s.config == ab.config)?;
+            Some(format!(
+                "Ablation on {}: {base} without G* changes AS by {:+.1} ({:.1} → {:.1}) and SS by {:+.1} ({:.1} → {:.1}), same {} scenarios.",
+                ab.config,
+                ab.allocation_score.mean - full.allocation_score.mean,
+                full.allocation_score.mean,
+                ab.allocation_score.mean,
+                ab.social_score.mean - full.social_score.mean,
+                full.social_score.mean,
+                ab.social_score.mean,
+                ab.episodes
+            ))
+        })
+        .collect();
+    bar.finish_and_clear();
+    let mut md = report::markdown(summaries, &row_label);
+    if split == Split::Validation {
+        md.push_str("\nScenarios: the validation split (for choosing hyper-parameters), not the test split.\n");
+    }
+    for line in &ablation_lines {
+        md.push_str(&format!("\n{line}\n"));
+    }
+    println!("{md}");
+    if let Some(dir) = &a.out {
+        let names = rows.write(dir, "hsam eval", &md)?;
+        eprintln!("wrote {}/{{{}}}", dir.display(), names.join(", "));
+    }
+    if let Some(mib) = peak_rss_mib() {
+        eprintln!("peak memory: {mib:.1} MiB");
+    }
+    Ok(())
+}
+
+fn dedup(mut v: Vec<Method>) -> Vec<Method> {
+    let mut seen = Vec::new();
+    v.retain(|m| {
+        let new = !seen.contains(m);
+        seen.push(*m);
+        new
+    });
+    v
+}
