@@ -447,3 +447,54 @@ fn smoke_reproduce_writes_table_and_figure_and_refuses_wrong_checkpoints() {
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("configs/3r5h10p.toml at `sim.humans.speed_max`"), "{err}");
 }
+
+/// `hsam campaign`: a fresh start trains every run of the plan to its
+/// budget side by side; a second start finds them done and starts nothing;
+/// a larger budget resumes them from their checkpoints; a run directory
+/// holding another run is refused by name.
+#[test]
+fn smoke_campaign_starts_resumes_and_finishes_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("tiny-train.toml"), format!("{GOOD}{SMALL_TRAIN}")).unwrap();
+    let plan = |steps: u64, second_seed: u64| {
+        format!(
+            "out = \"runs\"\njobs = 2\n\
+             [[run]]\nname = \"hyper\"\nconfig = \"tiny-train.toml\"\nmethod = \"hyper-samarl\"\nseed = 0\nsteps = {steps}\n\
+             [[run]]\nname = \"mlp\"\nconfig = \"tiny-train.toml\"\nmethod = \"mlp-samarl\"\nseed = {second_seed}\nsteps = {steps}\n\
+             init = \"imitate:greedy-orca\"\ndemos = 1\n"
+        )
+    };
+    let path = dir.path().join("plan.toml");
+    let p = path.to_str().unwrap();
+    let steps = |run: &str| -> u64 {
+        let meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("runs").join(run).join("checkpoint.json")).unwrap()).unwrap();
+        meta["state"]["env_steps"].as_u64().unwrap()
+    };
+    std::fs::write(&path, plan(64, 1)).unwrap();
+    let o = hsam(&["campaign", "--dry-run", p]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success() && stdout.matches("not started").count() == 2, "{stdout}{err}");
+    assert!(!dir.path().join("runs").exists(), "a dry run starts nothing");
+    let o = hsam(&["campaign", p]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    assert_eq!((steps("hyper"), steps("mlp")), (64, 64));
+    let out = std::fs::read_to_string(dir.path().join("runs/mlp/train.out")).unwrap();
+    assert!(out.contains("imitation of greedy-orca"), "{out}");
+    let o = hsam(&["campaign", p]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success() && stdout.matches("done (64 env steps)").count() == 2 && !err.contains("start "), "{stdout}{err}");
+
+    std::fs::write(&path, plan(96, 1)).unwrap();
+    let o = hsam(&["campaign", p]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success() && stdout.contains("--resume"), "{stdout}{err}");
+    assert_eq!((steps("hyper"), steps("mlp")), (96, 96));
+    let log = std::fs::read_to_string(dir.path().join("runs/hyper/train_log.csv")).unwrap();
+    assert_eq!(log.lines().count(), 1 + 96 / 32, "one row per iteration across the resume: {log}");
+
+    std::fs::write(&path, plan(128, 7)).unwrap();
+    let o = hsam(&["campaign", p]);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("runs/mlp") && err.contains("seed 1") && err.contains("seed 7"), "{err}");
+}
