@@ -14,12 +14,15 @@ pub use metrics::{CollisionKinds, EpisodeMetrics, MetricsFold, Outcome, Stat, Su
 
 /// The configurations shipped under `configs/`, embedded so that they work
 /// from any directory: (path, TOML text). The first [`PAPER_CONFIGS`] are the
-/// paper's; `tiny` is for smoke tests and quick experiments.
-pub const SHIPPED_CONFIGS: [(&str, &str); 4] = [
+/// paper's; `tiny` is for smoke tests and quick experiments; the last two
+/// have roaming crowds (`crowd = "roaming"`, beyond the paper).
+pub const SHIPPED_CONFIGS: [(&str, &str); 6] = [
     ("configs/3r5h10p.toml", include_str!("../../../configs/3r5h10p.toml")),
     ("configs/5r5h10p.toml", include_str!("../../../configs/5r5h10p.toml")),
     ("configs/5r10h20p.toml", include_str!("../../../configs/5r10h20p.toml")),
     ("configs/tiny.toml", include_str!("../../../configs/tiny.toml")),
+    ("configs/3r20h10p-roaming.toml", include_str!("../../../configs/3r20h10p-roaming.toml")),
+    ("configs/5r40h20p-roaming.toml", include_str!("../../../configs/5r40h20p-roaming.toml")),
 ];
 /// How many of [`SHIPPED_CONFIGS`] (the first ones) are the paper's.
 pub const PAPER_CONFIGS: usize = 3;

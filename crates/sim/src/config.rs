@@ -78,6 +78,19 @@ impl Default for DecisionConfig {
     }
 }
 
+/// Where pedestrians walk.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Crowd {
+    /// The paper's crowd: starts on a circle of `circle_radius`, antipodal first goals,
+    /// later goals uniform in its disc (CrowdNav's circle crossing).
+    #[default]
+    Circle,
+    /// Starts and goals uniform over the whole world (clear of obstacles), so
+    /// pedestrians cross the robots' paths anywhere, not only near the start.
+    Roaming,
+}
+
 /// What happens after a collision.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -130,7 +143,12 @@ pub struct HumanConfig {
     /// Pedestrian radius (m).
     #[serde(default = "d_radius")]
     pub radius: f64,
-    /// Radius of the circle pedestrians start on (m); new goals are drawn in its disc.
+    /// Where pedestrians walk: `circle` (the paper: a small disc in the middle) or
+    /// `roaming` (between random goals across the whole world).
+    #[serde(default)]
+    pub crowd: Crowd,
+    /// Radius of the circle pedestrians start on (m); new goals are drawn in its disc
+    /// (`crowd = "circle"`). POIs keep clear of this disc in either crowd.
     #[serde(default = "d_circle_radius")]
     pub circle_radius: f64,
     /// Uniform noise (m) on each coordinate of circle starts and antipodal goals.
@@ -506,7 +524,20 @@ impl SimConfig {
         positive("humans.orca.time_horizon", h.orca.time_horizon)?;
         positive("humans.orca.time_horizon_obst", h.orca.time_horizon_obst)?;
         non_negative("humans.orca.safety_space", h.orca.safety_space)?;
-        if h.count > 0 {
+        if h.count > 0 && h.crowd == Crowd::Roaming {
+            // Uniform starts over the world: their exclusion discs must cover at most a fifth of it.
+            let gap = 2.0 * h.radius + self.reward.discomfort_dist;
+            let covered = h.count as f64 * std::f64::consts::PI * gap * gap;
+            if covered > 0.2 * self.world.size * self.world.size {
+                let most = (0.2 * self.world.size * self.world.size / (std::f64::consts::PI * gap * gap)).floor();
+                return Err(err(
+                    "humans.count",
+                    &format!("at most {most} roaming pedestrians of radius {} in a {} m world", h.radius, self.world.size),
+                    h.count,
+                ));
+            }
+        }
+        if h.count > 0 && h.crowd == Crowd::Circle {
             // Circle starts: the arc length per pedestrian must leave room.
             let per = 2.0 * std::f64::consts::PI * h.circle_radius / h.count as f64;
             if per < 2.0 * h.radius {

@@ -18,7 +18,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{CollisionRule, CollisionSharing, SimConfig};
+use crate::config::{CollisionRule, CollisionSharing, Crowd, SimConfig};
 use crate::controller::Action;
 use crate::event::{Collider, Event};
 use crate::geom::{dist_sq_point_segment, segment_distance, swept_distance};
@@ -341,13 +341,18 @@ impl Env {
         for i in 0..h.count {
             let mut placed = None;
             for _ in 0..MAX_TRIES {
-                let angle = self.rng.random_range(0.0..std::f64::consts::TAU);
-                let on_circle = h.circle_radius * DVec2::new(angle.cos(), angle.sin());
-                let p = on_circle + self.noise(h.start_noise);
-                let g = -on_circle + self.noise(h.start_noise);
+                let (p, g) = match h.crowd {
+                    Crowd::Circle => {
+                        let angle = self.rng.random_range(0.0..std::f64::consts::TAU);
+                        let on_circle = h.circle_radius * DVec2::new(angle.cos(), angle.sin());
+                        (on_circle + self.noise(h.start_noise), -on_circle + self.noise(h.start_noise))
+                    }
+                    Crowd::Roaming => (self.world_point(h.radius), self.world_point(h.radius)),
+                };
                 let free = self.humans.iter().all(|o| o.position.distance(p) > gap && o.goal.distance(g) > gap)
                     && self.robots.iter().all(|r| r.position.distance(p) > robot_gap)
-                    && self.clear_of_obstacles(p, h.radius);
+                    && self.clear_of_obstacles(p, h.radius)
+                    && (h.crowd == Crowd::Circle || self.clear_of_obstacles(g, h.radius));
                 if free {
                     placed = Some((p, g));
                     break;
@@ -401,11 +406,33 @@ impl Env {
         if h.speed_max > h.speed_min { self.rng.random_range(h.speed_min..h.speed_max) } else { h.speed_min }
     }
 
-    /// A uniform point in the pedestrian disc.
+    /// A pedestrian's next goal: uniform in its disc (`circle`) or in the
+    /// world, clear of obstacles (`roaming`).
     fn draw_goal(&mut self) -> DVec2 {
-        let r = self.cfg.humans.circle_radius * self.rng.random::<f64>().sqrt();
-        let a = self.rng.random_range(0.0..std::f64::consts::TAU);
-        r * DVec2::new(a.cos(), a.sin())
+        match self.cfg.humans.crowd {
+            Crowd::Circle => {
+                let r = self.cfg.humans.circle_radius * self.rng.random::<f64>().sqrt();
+                let a = self.rng.random_range(0.0..std::f64::consts::TAU);
+                r * DVec2::new(a.cos(), a.sin())
+            }
+            Crowd::Roaming => {
+                let radius = self.cfg.humans.radius;
+                let mut q = self.world_point(radius);
+                for _ in 1..MAX_TRIES {
+                    if self.clear_of_obstacles(q, radius) {
+                        break;
+                    }
+                    q = self.world_point(radius);
+                }
+                q
+            }
+        }
+    }
+
+    /// A uniform point of the world at least `margin` inside its border.
+    fn world_point(&mut self, margin: f64) -> DVec2 {
+        let half = self.cfg.world.size / 2.0 - margin;
+        DVec2::new(self.rng.random_range(-half..half), self.rng.random_range(-half..half))
     }
 
     fn frame(&self) -> Frame {

@@ -15,7 +15,7 @@ pub mod obs;
 pub mod orca;
 pub mod reward;
 
-pub use config::{CollisionRule, CollisionSharing, ConfigError, DecisionConfig, SimConfig};
+pub use config::{CollisionRule, CollisionSharing, ConfigError, Crowd, DecisionConfig, SimConfig};
 pub use controller::{Action, Controller, ControllerError};
 pub use env::{Env, EnvState, Frame, Human, Poi, Robot, Scenario, SimError, StepOutcome};
 pub use event::{Collider, Event};

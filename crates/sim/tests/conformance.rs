@@ -5,7 +5,7 @@
 mod common;
 
 use hsam_sim::obs::{self, HUMAN_FEATURES, ObsLayout, Observation, POI_FEATURES};
-use hsam_sim::{Action, Env, Event, SimConfig, StepOutcome};
+use hsam_sim::{Action, Crowd, Env, Event, SimConfig, StepOutcome};
 
 fn check_placement(cfg: &SimConfig, env: &Env) {
     let half = cfg.world.size / 2.0;
@@ -24,11 +24,28 @@ fn check_placement(cfg: &SimConfig, env: &Env) {
     for r in env.robots() {
         assert!((r.position.length() - ring).abs() <= slack, "robot start off the ring: {}", r.position);
     }
-    let on_circle = cfg.humans.circle_radius;
-    let noise = cfg.humans.start_noise * std::f64::consts::SQRT_2 + 1e-9;
-    for h in env.humans() {
-        assert!((h.position.length() - on_circle).abs() <= noise, "pedestrian start off the circle: {}", h.position);
+    match cfg.humans.crowd {
+        Crowd::Circle => {
+            let on_circle = cfg.humans.circle_radius;
+            let noise = cfg.humans.start_noise * std::f64::consts::SQRT_2 + 1e-9;
+            for h in env.humans() {
+                assert!((h.position.length() - on_circle).abs() <= noise, "pedestrian start off the circle: {}", h.position);
+            }
+        }
+        Crowd::Roaming => {
+            let gap = cfg.humans.radius + cfg.robots.radius + cfg.reward.discomfort_dist;
+            for h in env.humans() {
+                assert!(inside(cfg, h.position) && inside(cfg, h.goal), "pedestrian start or goal outside the world: {h:?}");
+                assert!(env.robots().iter().all(|r| r.position.distance(h.position) > gap), "pedestrian starts next to a robot");
+            }
+        }
     }
+}
+
+/// Within the world, a pedestrian radius inside its border.
+fn inside(cfg: &SimConfig, p: hsam_sim::DVec2) -> bool {
+    let half = cfg.world.size / 2.0 - cfg.humans.radius;
+    p.x.abs() <= half && p.y.abs() <= half
 }
 
 fn check_obs(env: &Env, layout: &ObsLayout, o: &Observation, me: usize) {
@@ -136,7 +153,7 @@ fn check_step(env: &Env, out: &StepOutcome) {
 #[test]
 fn shipped_configs_conform_under_random_actions() {
     let mut seen = [0usize; 4]; // visits, collisions, discomfort, truncations
-    let variants = common::shipped().into_iter().flat_map(|c| {
+    let variants = common::shipped().into_iter().chain(common::roaming()).flat_map(|c| {
         let mut cont = c.clone();
         cont.on_collision = hsam_sim::CollisionRule::Continue;
         [c, cont]
@@ -146,6 +163,7 @@ fn shipped_configs_conform_under_random_actions() {
         let mut obs = Observation::new(&layout);
         let mut state = Vec::new();
         let mut visits = 0;
+        let mut farthest = 0.0f64;
         for seed in 0..20 {
             let mut env = Env::new(cfg.clone(), seed).unwrap();
             check_placement(&cfg, &env);
@@ -167,7 +185,13 @@ fn shipped_configs_conform_under_random_actions() {
                 }
                 for h in env.humans() {
                     assert!(h.position.is_finite() && h.velocity.length() <= cfg.humans.speed_max + 1e-9);
-                    assert!(h.goal.length() <= cfg.humans.circle_radius + cfg.humans.start_noise * 1.5);
+                    match cfg.humans.crowd {
+                        Crowd::Circle => assert!(h.goal.length() <= cfg.humans.circle_radius + cfg.humans.start_noise * 1.5),
+                        Crowd::Roaming => {
+                            assert!(inside(&cfg, h.goal), "roaming goal outside the world: {}", h.goal);
+                            farthest = farthest.max(h.position.length());
+                        }
+                    }
                 }
                 visits += out.events.iter().filter(|e| matches!(e, Event::PoiVisited { .. })).count();
                 seen[0] += out.events.iter().filter(|e| matches!(e, Event::PoiVisited { .. })).count();
@@ -182,6 +206,10 @@ fn shipped_configs_conform_under_random_actions() {
             }
         }
         assert!(visits > 0, "{}: random actions never visited a POI; the test exercises too little", cfg.name);
+        if cfg.humans.crowd == Crowd::Roaming {
+            // Roaming pedestrians reach the far parts of the world, not only the middle.
+            assert!(farthest > 0.8 * cfg.world.size / 2.0, "{}: pedestrians stayed within {farthest} m of the centre", cfg.name);
+        }
     }
     assert!(seen.iter().all(|&k| k > 0), "every kind of event must occur: {seen:?}");
 }

@@ -1,5 +1,6 @@
 //! Safety along whole trajectories: ORCA pedestrians never collide with each
-//! other, in 200 random episodes of every shipped config.
+//! other, in 200 random episodes of every shipped paper config and 40 of
+//! each roaming one.
 
 mod common;
 
@@ -8,12 +9,16 @@ use hsam_sim::{Action, Env};
 
 #[test]
 fn no_pedestrian_pedestrian_collision() {
-    for cfg in common::shipped() {
+    let episodes = common::shipped().into_iter().map(|c| (c, 200)).chain(common::roaming().into_iter().map(|c| (c, 40)));
+    for (mut cfg, count) in episodes {
+        // Roaming pedestrians walk into the standing robots (they do not see them):
+        // those collisions must not end the episodes this test watches.
+        cfg.on_collision = hsam_sim::CollisionRule::Continue;
         let n = cfg.robots.count;
         let r = cfg.humans.radius;
         let mut worst = f64::INFINITY;
         let mut steps = 0u64;
-        for seed in 0..200 {
+        for seed in 0..count {
             let mut env = Env::new(cfg.clone(), 10_000 + seed).unwrap();
             // Robots stand still without targets: only pedestrians move.
             let mut action = Action::zeros(n);
@@ -38,7 +43,7 @@ fn no_pedestrian_pedestrian_collision() {
                 steps += 1;
             }
         }
-        assert!(steps >= 200 * u64::from(cfg.max_steps()), "{}: episodes ended early", cfg.name);
+        assert!(steps >= count * u64::from(cfg.max_steps()), "{}: episodes ended early", cfg.name);
         eprintln!("{}: closest pedestrian approach {worst:.3} m over {steps} steps", cfg.name);
     }
 }

@@ -23,6 +23,14 @@ pub fn shipped() -> Vec<SimConfig> {
     .collect()
 }
 
+/// The shipped roaming-crowd configurations (beyond the paper).
+pub fn roaming() -> Vec<SimConfig> {
+    [include_str!("../../../../configs/3r20h10p-roaming.toml"), include_str!("../../../../configs/5r40h20p-roaming.toml")]
+        .iter()
+        .map(|t| toml::from_str::<File>(t).expect("shipped config parses").sim)
+        .collect()
+}
+
 /// Random actions: a random unvisited target for robots that need one, a
 /// random velocity up to 1.2 · v_pref (so clipping is exercised).
 #[derive(Clone)]
