@@ -12,7 +12,7 @@ use clap::Args;
 use hsam_policy::LearnedMethod;
 use serde::Deserialize;
 
-use crate::files::{Experiment, checkpoint_paths, read_checkpoint_meta};
+use crate::files::{Experiment, checkpoint_paths, lock_holder, read_checkpoint_meta};
 use crate::train_cmd::{Init, parse_init};
 
 #[derive(Args)]
@@ -225,26 +225,37 @@ fn spawn(run: &Run, args: &[String]) -> Result<Child> {
 pub fn campaign(a: CampaignArgs) -> Result<()> {
     let plan = Plan::load(&a.plan)?;
     let mut todo: Vec<(&Run, Vec<String>)> = Vec::new();
+    // Runs that another process is training now take job slots too.
+    let mut elsewhere = 0;
     for run in &plan.runs {
         let st = state(run)?;
         let args = train_args(run, st);
-        let action = match &args {
-            None => "nothing".to_string(),
-            Some(args) => format!("hsam {}", args.join(" ")),
+        let action = match (&args, lock_holder(&run.dir)) {
+            (None, _) => "nothing".to_string(),
+            (Some(_), Some(pid)) => {
+                elsewhere += 1;
+                format!("none: being trained by another process (pid {pid})")
+            }
+            (Some(args), None) => {
+                todo.push((run, args.clone()));
+                format!("hsam {}", args.join(" "))
+            }
         };
         println!("{:<44} {:<28} {action}", run.name, describe(st, run.steps));
-        if let Some(args) = args {
-            todo.push((run, args));
-        }
     }
+    let jobs = plan.jobs.saturating_sub(elsewhere);
     if a.dry_run || todo.is_empty() {
+        return Ok(());
+    }
+    if jobs == 0 {
+        eprintln!("all {} job slots are taken by runs trained elsewhere; start again when they stop", plan.jobs);
         return Ok(());
     }
     let mut queue = todo.into_iter();
     let mut live: Vec<(&Run, Child)> = Vec::new();
     let mut failed: Vec<String> = Vec::new();
     loop {
-        while live.len() < plan.jobs {
+        while live.len() < jobs {
             let Some((run, args)) = queue.next() else { break };
             eprintln!("start {} (output: {})", run.name, run.dir.join("train.out").display());
             live.push((run, spawn(run, &args)?));

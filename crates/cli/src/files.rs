@@ -165,8 +165,7 @@ impl RunLock {
                     return Ok(Self { path });
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                    let holder = std::fs::read_to_string(&path).ok().and_then(|t| t.trim().parse::<i32>().ok());
-                    if let Some(pid) = holder.filter(|&pid| process_alive(pid)) {
+                    if let Some(pid) = lock_holder(dir) {
                         bail!(
                             "{}: run directory in use by another hsam train (pid {pid}); wait for it to finish or stop it",
                             dir.display()
@@ -187,6 +186,12 @@ impl Drop for RunLock {
         // Best effort: a lock that cannot be removed is taken over later (its pid is gone).
         let _ = std::fs::remove_file(&self.path);
     }
+}
+
+/// The pid of a live `hsam train` holding `dir`'s lock, if any.
+pub fn lock_holder(dir: &Path) -> Option<i32> {
+    let text = std::fs::read_to_string(dir.join("train.lock")).ok()?;
+    text.trim().parse::<i32>().ok().filter(|&pid| process_alive(pid))
 }
 
 /// Whether a process with this pid exists (signal 0 checks without sending).

@@ -493,7 +493,16 @@ fn smoke_campaign_starts_resumes_and_finishes_runs() {
     let log = std::fs::read_to_string(dir.path().join("runs/hyper/train_log.csv")).unwrap();
     assert_eq!(log.lines().count(), 1 + 96 / 32, "one row per iteration across the resume: {log}");
 
-    std::fs::write(&path, plan(128, 7)).unwrap();
+    // A run another process is training is left to it, and takes one of the two job slots.
+    std::fs::write(dir.path().join("runs/hyper/train.lock"), std::process::id().to_string()).unwrap();
+    std::fs::write(&path, plan(128, 1)).unwrap();
+    let o = hsam(&["campaign", p]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success() && stdout.contains("being trained by another process"), "{stdout}{err}");
+    assert_eq!((steps("hyper"), steps("mlp")), (96, 128));
+    std::fs::remove_file(dir.path().join("runs/hyper/train.lock")).unwrap();
+
+    std::fs::write(&path, plan(160, 7)).unwrap();
     let o = hsam(&["campaign", p]);
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("runs/mlp") && err.contains("seed 1") && err.contains("seed 7"), "{err}");
