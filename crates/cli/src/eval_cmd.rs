@@ -20,15 +20,8 @@ pub struct EvalArgs {
     /// Method (repeatable): rta-orca, rta-astar, greedy-orca, greedy-astar, hungarian-orca; default: all.
     #[arg(long = "method", value_name = "METHOD")]
     methods: Vec<Method>,
-    /// Test episodes per method and config (the paper uses 500).
-    #[arg(long, default_value = "500", value_parser = crate::episode_count)]
-    episodes: usize,
-    /// Base seed of the test scenarios (test seeds never overlap training seeds).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Worker threads (default: all cores); results do not depend on it.
-    #[arg(long, value_parser = crate::thread_count)]
-    threads: Option<usize>,
+    #[command(flatten)]
+    scenarios: Scenarios,
     /// Write report.md, results.csv, results.json and episodes.csv here.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -64,6 +57,20 @@ enum Ablation {
 
 /// Suffix of the row key of a checkpoint evaluated with `--ablate hypergraph`.
 const NO_HYPERGRAPH: &str = " (no G*)";
+
+/// Which scenarios, and how many threads play them (`eval` and `reproduce`).
+#[derive(Args)]
+pub struct Scenarios {
+    /// Test episodes per method and config (the paper uses 500).
+    #[arg(long, default_value = "500", value_parser = crate::episode_count)]
+    pub episodes: usize,
+    /// Base seed of the test scenarios (test seeds never overlap training seeds).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads for the classical rows (default: all cores); results do not depend on it.
+    #[arg(long, value_parser = crate::thread_count)]
+    pub threads: Option<usize>,
+}
 
 /// What plays a row: a classical method or a trained network.
 pub enum Player<'a> {
@@ -173,17 +180,17 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             }
         })
         .collect();
-    let pool = pool(a.threads)?;
+    let pool = pool(a.scenarios.threads)?;
     let split = match a.split {
         SplitArg::Test => Split::Test,
         SplitArg::Validation => Split::Validation,
     };
-    let seeds = scenario_seeds(split, a.seed, a.episodes);
+    let seeds = scenario_seeds(split, a.scenarios.seed, a.scenarios.episodes);
     let passes = |p: &hsam_train::LoadedPolicy| {
         if a.ablate == Some(Ablation::Hypergraph) && p.meta.state.method != hsam_policy::LearnedMethod::MlpSamarl { 2 } else { 1 }
     };
     let learned_passes: usize = policies.iter().map(passes).sum();
-    let bar = progress_bar((exps.len() * (methods.len() + learned_passes) * a.episodes) as u64, a.quiet)?;
+    let bar = progress_bar((exps.len() * (methods.len() + learned_passes) * a.scenarios.episodes) as u64, a.quiet)?;
     let mut rows = Rows::default();
     for exp in &exps {
         for &m in &methods {

@@ -15,20 +15,13 @@ use hsam_policy::LearnedMethod;
 use hsam_render::bars::{Bar, Panel};
 use hsam_train::LoadedPolicy;
 
-use crate::eval_cmd::{Player, Rows, pool, progress_bar, row_label};
+use crate::eval_cmd::{Player, Rows, Scenarios, pool, progress_bar, row_label};
 use crate::files::{self, Experiment, peak_rss_mib, write_atomic};
 
 #[derive(Args)]
 pub struct ReproduceArgs {
-    /// Test episodes per method and config (the paper: 500).
-    #[arg(long, default_value = "500", value_parser = crate::episode_count)]
-    episodes: usize,
-    /// Base seed of the test scenarios (the same scenarios as `hsam eval --seed`).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Worker threads for the classical rows (default: all cores); results do not depend on it.
-    #[arg(long, value_parser = crate::thread_count)]
-    threads: Option<usize>,
+    #[command(flatten)]
+    scenarios: Scenarios,
     /// The shipped policies: DIR/<config>/<method>/ (e.g. checkpoints/3r5h10p/hyper-samarl).
     #[arg(long, value_name = "DIR", default_value = "checkpoints")]
     checkpoints: PathBuf,
@@ -228,10 +221,10 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
             a.checkpoints.display()
         );
     }
-    let pool = pool(a.threads)?;
-    let seeds = scenario_seeds(Split::Test, a.seed, a.episodes);
+    let pool = pool(a.scenarios.threads)?;
+    let seeds = scenario_seeds(Split::Test, a.scenarios.seed, a.scenarios.episodes);
     let learned_rows = shipped.iter().filter(|s| s.policy.is_some()).count();
-    let total = (exps.len() * Method::ALL.len() + learned_rows) * a.episodes;
+    let total = (exps.len() * Method::ALL.len() + learned_rows) * a.scenarios.episodes;
     let bar = progress_bar(total as u64, a.quiet)?;
     let mut rows = Rows::default();
     for exp in &exps {

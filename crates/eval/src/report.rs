@@ -11,7 +11,7 @@ pub fn cell(s: &Stat, digits: usize) -> String {
 }
 
 /// Ordered unique values, in first-seen order.
-fn unique<'a>(items: impl Iterator<Item = &'a str>) -> Vec<&'a str> {
+pub fn unique<'a>(items: impl Iterator<Item = &'a str>) -> Vec<&'a str> {
     let mut out: Vec<&str> = Vec::new();
     for i in items {
         if !out.contains(&i) {

@@ -7,6 +7,8 @@ use std::ops::Range;
 use plotters::coord::ranged1d::{KeyPointHint, NoDefaultFormatting, Ranged, ValueFormatter};
 use plotters::prelude::*;
 
+use hsam_eval::report::unique;
+
 use crate::plot::{COLORS, PlotError, png_of, svg_of};
 
 /// One cell: a method on a config, our mean ± 95 % CI (None: not evaluated)
@@ -24,16 +26,6 @@ pub struct Bar {
 pub struct Panel {
     pub title: String,
     pub bars: Vec<Bar>,
-}
-
-fn unique<'a>(items: impl Iterator<Item = &'a str>) -> Vec<&'a str> {
-    let mut out: Vec<&str> = Vec::new();
-    for i in items {
-        if !out.contains(&i) {
-            out.push(i);
-        }
-    }
-    out
 }
 
 /// The x axis: one unit per config, config `c` centred on `c`, labelled
