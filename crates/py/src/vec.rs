@@ -40,6 +40,48 @@ impl Slot {
     }
 }
 
+/// Runs `f(index, item)` for every item: the first of `rayon::current_num_threads()`
+/// contiguous groups on the calling thread, the others on the pool, so that
+/// waking the pool's parked workers overlaps with work here (handing the whole
+/// batch to the pool cost 50–120 µs per call, against ≈ 6 µs per env-step).
+/// Items are independent, so the grouping changes no result; of several
+/// errors, the one of the lowest index is returned.
+fn for_each_here_and_on_pool<T: Send>(items: Vec<T>, f: impl Fn(usize, T) -> Result<(), String> + Sync) -> Result<(), String> {
+    let groups = rayon::current_num_threads().clamp(1, items.len().max(1));
+    let per = items.len().div_ceil(groups).max(1);
+    let first_error: std::sync::Mutex<Option<(usize, String)>> = std::sync::Mutex::new(None);
+    let run = |start: usize, group: Vec<T>| {
+        for (k, item) in group.into_iter().enumerate() {
+            if let Err(e) = f(start + k, item) {
+                let mut slot = first_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                if slot.as_ref().is_none_or(|(i, _)| start + k < *i) {
+                    *slot = Some((start + k, e));
+                }
+                return;
+            }
+        }
+    };
+    let mut items = items.into_iter();
+    let mine: Vec<T> = items.by_ref().take(per).collect();
+    rayon::in_place_scope(|scope| {
+        let mut start = per;
+        loop {
+            let group: Vec<T> = items.by_ref().take(per).collect();
+            if group.is_empty() {
+                break;
+            }
+            let (run, at) = (&run, start);
+            scope.spawn(move |_| run(at, group));
+            start += per;
+        }
+        run(0, mine);
+    });
+    match first_error.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner) {
+        Some((_, e)) => Err(e),
+        None => Ok(()),
+    }
+}
+
 /// What one env reports from a step besides its observation.
 #[derive(Clone, Copy, Default)]
 struct Ended {
@@ -138,47 +180,44 @@ impl VecSim {
             let c = &mut slot.conflicts;
             crate::act::fill(&slot.env, t, v, &mut slot.action, c).map_err(|msg| PyValueError::new_err(format!("env {n}: {msg}")))?;
         }
+        let work: Vec<_> =
+            slots.iter_mut().zip(buf.chunks()).zip(rewards.chunks_mut(r).zip(conflicts.chunks_mut(r)).zip(ended.iter_mut())).collect();
         py.detach(|| {
-            slots
-                .par_iter_mut()
-                .zip(buf.chunks())
-                .zip(rewards.par_chunks_mut(r).zip(conflicts.par_chunks_mut(r)).zip(ended.par_iter_mut()))
-                .enumerate()
-                .try_for_each(|(n, ((slot, obs), ((rew, conf), end)))| {
-                    slot.env.step_into(&slot.action, &mut slot.outcome).map_err(|e| format!("env {n}: {e}"))?;
-                    slot.fold.observe(&slot.env, &slot.outcome);
-                    for (x, &y) in rew.iter_mut().zip(&slot.outcome.rewards) {
-                        *x = y as f32;
+            for_each_here_and_on_pool(work, |n, ((slot, obs), ((rew, conf), end))| {
+                slot.env.step_into(&slot.action, &mut slot.outcome).map_err(|e| format!("env {n}: {e}"))?;
+                slot.fold.observe(&slot.env, &slot.outcome);
+                for (x, &y) in rew.iter_mut().zip(&slot.outcome.rewards) {
+                    *x = y as f32;
+                }
+                conf.copy_from_slice(&slot.conflicts);
+                end.terminated = slot.outcome.terminated;
+                end.truncated = slot.outcome.truncated;
+                end.outcome = -1;
+                if slot.env.is_done() {
+                    let m = slot.fold.finish(&slot.env, slot.env.seed());
+                    *end = Ended {
+                        done: true,
+                        terminated: end.terminated,
+                        truncated: end.truncated,
+                        allocation_score: m.allocation_score,
+                        social_score: m.social_score,
+                        outcome: match m.outcome {
+                            Outcome::Success => 0,
+                            Outcome::Collision => 1,
+                            Outcome::Timeout => 2,
+                        },
+                        seed: slot.env.seed(),
+                    };
+                    let mut last = ObsBuf::new(sizes, 1);
+                    for chunk in last.chunks() {
+                        crate::obs::write(&slot.env, &sizes, &mut slot.scratch, chunk);
                     }
-                    conf.copy_from_slice(&slot.conflicts);
-                    end.terminated = slot.outcome.terminated;
-                    end.truncated = slot.outcome.truncated;
-                    end.outcome = -1;
-                    if slot.env.is_done() {
-                        let m = slot.fold.finish(&slot.env, slot.env.seed());
-                        *end = Ended {
-                            done: true,
-                            terminated: end.terminated,
-                            truncated: end.truncated,
-                            allocation_score: m.allocation_score,
-                            social_score: m.social_score,
-                            outcome: match m.outcome {
-                                Outcome::Success => 0,
-                                Outcome::Collision => 1,
-                                Outcome::Timeout => 2,
-                            },
-                            seed: slot.env.seed(),
-                        };
-                        let mut last = ObsBuf::new(sizes, 1);
-                        for chunk in last.chunks() {
-                            crate::obs::write(&slot.env, &sizes, &mut slot.scratch, chunk);
-                        }
-                        slot.last = Some(last);
-                        slot.start(slot.episode + 1).map_err(|e| format!("env {n}: {e}"))?;
-                    }
-                    crate::obs::write(&slot.env, &sizes, &mut slot.scratch, obs);
-                    Ok::<(), String>(())
-                })
+                    slot.last = Some(last);
+                    slot.start(slot.episode + 1).map_err(|e| format!("env {n}: {e}"))?;
+                }
+                crate::obs::write(&slot.env, &sizes, &mut slot.scratch, obs);
+                Ok(())
+            })
         })
         .map_err(PyRuntimeError::new_err)?;
         let lead = [e, r];
