@@ -67,7 +67,7 @@ pub struct Scenarios {
     /// Base seed of the test scenarios (test seeds never overlap training seeds).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Worker threads for the classical rows (default: all cores); results do not depend on it.
+    /// Worker threads (default: all cores); results do not depend on it.
     #[arg(long, value_parser = crate::thread_count)]
     pub threads: Option<usize>,
 }
@@ -75,7 +75,7 @@ pub struct Scenarios {
 /// What plays a row: a classical method or a trained network.
 pub enum Player<'a> {
     Classical(Method),
-    Learned(&'a hsam_policy::ActorCritic),
+    Learned(&'a hsam_train::LoadedPolicy),
 }
 
 /// A report's rows: one summary per (row key, config), and every episode.
@@ -99,7 +99,7 @@ impl Rows {
         bar.set_prefix(format!("{key} {}", exp.sim.name));
         let eps = match player {
             Player::Classical(m) => pool.install(|| hsam_eval::evaluate(&exp.sim, || m.build(&exp.baselines), seeds, &|| bar.inc(1)))?,
-            Player::Learned(net) => hsam_train::evaluate_policy(net, &exp.sim, seeds, tch::Device::Cpu, &|| bar.inc(1))?,
+            Player::Learned(p) => hsam_train::evaluate_policy(p, &exp.sim, seeds, pool, &|| bar.inc(1))?,
         };
         self.summaries.push(Summary::of(key, &exp.sim.name, &eps));
         self.episodes.extend(eps.into_iter().map(|e| (key.to_string(), exp.sim.name.clone(), e)));
@@ -200,7 +200,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             for pass in 0..passes(p) {
                 p.net.ablate_hypergraph = pass == 1;
                 let key = if pass == 1 { format!("{key}{NO_HYPERGRAPH}") } else { key.clone() };
-                rows.play(&key, exp, Player::Learned(&p.net), &seeds, &pool, &bar)?;
+                rows.play(&key, exp, Player::Learned(&*p), &seeds, &pool, &bar)?;
             }
             p.net.ablate_hypergraph = false;
         }

@@ -12,7 +12,6 @@ use clap::Args;
 use hsam_baselines::Method;
 use hsam_eval::{EpisodeMetrics, Split, Stat, Summary, scenario_seeds};
 use hsam_policy::LearnedMethod;
-use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::files::{Experiment, load_policy, read_checkpoint_meta, write_atomic};
@@ -168,16 +167,11 @@ pub fn learn(a: LearnBenchArgs) -> Result<()> {
             handles.into_iter().try_for_each(|h| h.join().map_err(|_| anyhow::anyhow!("a training thread panicked"))?)
         })?;
     }
-    // Evaluate every final checkpoint (one thread each) and the baselines on the same test scenarios.
-    tch::set_num_threads(1);
+    // Evaluate every final checkpoint (on all cores) and the baselines on the same test scenarios.
     let seeds = scenario_seeds(Split::Test, a.eval_seed, a.episodes);
-    let evals: Vec<Result<Vec<EpisodeMetrics>>> = dirs
-        .par_iter()
-        .map(|(_, d)| {
-            let p = load_policy(d)?;
-            Ok(hsam_train::evaluate_policy(&p.net, &exp.sim, &seeds, tch::Device::Cpu, &|| {})?)
-        })
-        .collect();
+    let pool = crate::eval_cmd::pool(None)?;
+    let evals: Vec<Result<Vec<EpisodeMetrics>>> =
+        dirs.iter().map(|(_, d)| Ok(hsam_train::evaluate_policy(&load_policy(d)?, &exp.sim, &seeds, &pool, &|| {})?)).collect();
     let mut runs = Vec::new();
     let mut pooled = Vec::new();
     for ((seed, dir), eps) in dirs.iter().zip(evals) {

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Result, bail};
 use clap::Args;
 use hsam_baselines::Method;
+use hsam_eval::report::Score;
 use hsam_eval::{Split, Summary, paper, report, scenario_seeds};
 use hsam_policy::LearnedMethod;
 use hsam_render::bars::{Bar, Panel};
@@ -125,43 +126,25 @@ fn budget(p: &LoadedPolicy) -> String {
 
 /// Table I, ours beside the paper's: `ours (paper)` per cell.
 fn table(summaries: &[Summary], shipped: &[Shipped], configs: &[&str]) -> String {
-    let mut out = String::new();
-    let _ = writeln!(out, "## Table I: average allocation score (AS) and social score (SS), ours (the paper's)\n");
-    let _ = write!(out, "| Method |");
-    for c in configs {
-        let _ = write!(out, " AS {c} |");
-    }
-    for c in configs {
-        let _ = write!(out, " SS {c} |");
-    }
-    let _ = writeln!(out, "\n|---|{}", "---|".repeat(2 * configs.len()));
-    for key in ROWS {
+    let label = |key: &str| {
         let ours_only = paper::TABLE_I.iter().all(|r| r.method != key);
-        let _ = write!(out, "| {}{} |", row_label(key), if ours_only { " (ours, not in the paper)" } else { "" });
-        for score in 0..2 {
-            for c in configs {
-                let ours = summaries.iter().find(|s| s.method == key && s.config == *c).map(|s| {
-                    let stat = if score == 0 { &s.allocation_score } else { &s.social_score };
-                    report::cell(stat, 1)
-                });
-                let theirs = paper::value(key, c).map(|(a, s)| if score == 0 { a } else { s });
-                let missing = shipped.iter().any(|s| s.method.name() == key && s.config == *c && s.policy.is_none());
-                let ours = ours.unwrap_or_else(|| if missing { "no checkpoint".to_string() } else { "–".to_string() });
-                let cell = match theirs {
-                    Some(v) => format!("{ours} ({v:.0})"),
-                    None => ours,
-                };
-                let _ = write!(out, " {cell} |");
-            }
+        format!("{}{}", row_label(key), if ours_only { " (ours, not in the paper)" } else { "" })
+    };
+    let cell = |key: &str, c: &str, score: Score| {
+        let ours = summaries.iter().find(|s| s.method == key && s.config == c).map(|s| report::cell(&score.stat(s), 1));
+        let missing = shipped.iter().any(|s| s.method.name() == key && s.config == c && s.policy.is_none());
+        let ours = ours.unwrap_or_else(|| if missing { "no checkpoint".to_string() } else { "–".to_string() });
+        match paper::value(key, c, score) {
+            Some(v) => format!("{ours} ({v:.0})"),
+            None => ours,
         }
-        let _ = writeln!(out);
-    }
-    let _ = writeln!(
-        out,
-        "\nOurs: mean ± 95 % CI over the test scenarios ({}); the paper's values (in parentheses) are integers without CIs.",
+    };
+    let title = "Table I: average allocation score (AS) and social score (SS), ours (the paper's)";
+    format!(
+        "{}\nOurs: mean ± 95 % CI over the test scenarios ({}); the paper's values (in parentheses) are integers without CIs.\n",
+        report::grid(title, &ROWS, configs, &label, &cell),
         report::episode_counts(summaries)
-    );
-    out
+    )
 }
 
 /// Where each learned row came from.
@@ -181,21 +164,19 @@ fn provenance(shipped: &[Shipped]) -> String {
 
 /// The figure: AS and SS panels, one bar group per config.
 fn panels(summaries: &[Summary], configs: &[&str]) -> Vec<Panel> {
-    ["Allocation score (AS)", "Social score (SS)"]
+    Score::ALL
         .iter()
-        .enumerate()
-        .map(|(score, title)| Panel {
-            title: title.to_string(),
+        .map(|&score| Panel {
+            title: score.title(),
             bars: configs
                 .iter()
                 .flat_map(|c| {
                     ROWS.iter().map(move |key| {
                         let ours = summaries.iter().find(|s| s.method == *key && s.config == *c).map(|s| {
-                            let stat = if score == 0 { &s.allocation_score } else { &s.social_score };
+                            let stat = score.stat(s);
                             (stat.mean, stat.ci95)
                         });
-                        let theirs = paper::value(key, c).map(|(a, s)| if score == 0 { a } else { s });
-                        Bar { method: row_label(key), config: c.to_string(), ours, paper: theirs }
+                        Bar { method: row_label(key), config: c.to_string(), ours, paper: paper::value(key, c, score) }
                     })
                 })
                 .collect(),
@@ -233,7 +214,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
         }
         for s in shipped.iter().filter(|s| s.config == exp.sim.name) {
             if let Some(p) = &s.policy {
-                rows.play(s.method.name(), exp, Player::Learned(&p.net), &seeds, &pool, &bar)?;
+                rows.play(s.method.name(), exp, Player::Learned(p), &seeds, &pool, &bar)?;
             }
         }
     }

@@ -15,6 +15,8 @@ pub struct PaperRow {
     pub social_score: [f64; 3],
 }
 
+use crate::report::Score;
+
 /// Table I of the paper, in its row order.
 pub const TABLE_I: [PaperRow; 5] = [
     PaperRow { method: "rta-astar", allocation_score: [7.0, 14.0, 15.0], social_score: [12.0, 11.0, 8.0] },
@@ -24,11 +26,14 @@ pub const TABLE_I: [PaperRow; 5] = [
     PaperRow { method: "hyper-samarl", allocation_score: [93.0, 95.0, 91.0], social_score: [91.0, 87.0, 82.0] },
 ];
 
-/// The paper's (AS, SS) for `method` on `config`, if it reports one.
-pub fn value(method: &str, config: &str) -> Option<(f64, f64)> {
+/// The paper's `score` for `method` on `config`, if it reports one.
+pub fn value(method: &str, config: &str, score: Score) -> Option<f64> {
     let c = CONFIGS.iter().position(|&n| n == config)?;
     let row = TABLE_I.iter().find(|r| r.method == method)?;
-    Some((row.allocation_score[c], row.social_score[c]))
+    Some(match score {
+        Score::Allocation => row.allocation_score[c],
+        Score::Social => row.social_score[c],
+    })
 }
 
 #[cfg(test)]
@@ -45,9 +50,10 @@ mod tests {
 
     #[test]
     fn values_are_looked_up_by_method_and_config() {
-        assert_eq!(value("hyper-samarl", "5r10h20p"), Some((91.0, 82.0)));
-        assert_eq!(value("rta-astar", "3r5h10p"), Some((7.0, 12.0)));
-        assert_eq!(value("greedy-orca", "3r5h10p"), None);
-        assert_eq!(value("rta-orca", "tiny"), None);
+        assert_eq!(value("hyper-samarl", "5r10h20p", Score::Allocation), Some(91.0));
+        assert_eq!(value("hyper-samarl", "5r10h20p", Score::Social), Some(82.0));
+        assert_eq!(value("rta-astar", "3r5h10p", Score::Social), Some(12.0));
+        assert_eq!(value("greedy-orca", "3r5h10p", Score::Allocation), None);
+        assert_eq!(value("rta-orca", "tiny", Score::Allocation), None);
     }
 }

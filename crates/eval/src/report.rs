@@ -36,34 +36,79 @@ pub fn episode_counts(summaries: &[Summary]) -> String {
         .join(", ")
 }
 
+/// The two scores of Table I.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Score {
+    Allocation,
+    Social,
+}
+
+impl Score {
+    pub const ALL: [Score; 2] = [Score::Allocation, Score::Social];
+
+    /// `AS` / `SS`.
+    pub fn short(self) -> &'static str {
+        match self {
+            Score::Allocation => "AS",
+            Score::Social => "SS",
+        }
+    }
+
+    /// `Allocation score (AS)` / `Social score (SS)`.
+    pub fn title(self) -> String {
+        match self {
+            Score::Allocation => "Allocation score (AS)".to_string(),
+            Score::Social => "Social score (SS)".to_string(),
+        }
+    }
+
+    pub fn stat(self, s: &Summary) -> Stat {
+        match self {
+            Score::Allocation => s.allocation_score,
+            Score::Social => s.social_score,
+        }
+    }
+}
+
+/// The Table I layout: a header, then one row per method with its label,
+/// the AS cells of every config, then the SS cells; `cell(method, config, score)`.
+pub fn grid(
+    title: &str,
+    methods: &[&str],
+    configs: &[&str],
+    label: &dyn Fn(&str) -> String,
+    cell: &dyn Fn(&str, &str, Score) -> String,
+) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "## {title}\n");
+    let _ = write!(out, "| Method |");
+    for score in Score::ALL {
+        for c in configs {
+            let _ = write!(out, " {} {c} |", score.short());
+        }
+    }
+    let _ = writeln!(out);
+    let _ = writeln!(out, "|---|{}", "---|".repeat(Score::ALL.len() * configs.len()));
+    for m in methods {
+        let _ = write!(out, "| {} |", label(m));
+        for score in Score::ALL {
+            for c in configs {
+                let _ = write!(out, " {} |", cell(m, c, score));
+            }
+        }
+        let _ = writeln!(out);
+    }
+    out
+}
+
 /// Table I alone: methods × configs, AS and SS with 95 % CIs.
 pub fn table(summaries: &[Summary], labels: &dyn Fn(&str) -> String) -> String {
     let methods = unique(summaries.iter().map(|s| s.method.as_str()));
     let configs = unique(summaries.iter().map(|s| s.config.as_str()));
     let find = |m: &str, c: &str| summaries.iter().find(|s| s.method == m && s.config == c);
-    let mut out = String::new();
-    let _ = writeln!(out, "## Table I: average allocation score (AS) and social score (SS), mean ± 95 % CI\n");
-    let _ = write!(out, "| Method |");
-    for c in &configs {
-        let _ = write!(out, " AS {c} |");
-    }
-    for c in &configs {
-        let _ = write!(out, " SS {c} |");
-    }
-    let _ = writeln!(out);
-    let _ = writeln!(out, "|---|{}", "---|".repeat(2 * configs.len()));
-    for m in &methods {
-        let _ = write!(out, "| {} |", labels(m));
-        for pick in [|s: &Summary| s.allocation_score, |s: &Summary| s.social_score] {
-            for c in &configs {
-                let v = find(m, c).map_or_else(|| "–".to_string(), |s| cell(&pick(s), 1));
-                let _ = write!(out, " {v} |");
-            }
-        }
-        let _ = writeln!(out);
-    }
-    let _ = writeln!(out, "\nEpisodes per method and config: {}.", episode_counts(summaries));
-    out
+    let value = |m: &str, c: &str, score: Score| find(m, c).map_or_else(|| "–".to_string(), |s| cell(&score.stat(s), 1));
+    let title = "Table I: average allocation score (AS) and social score (SS), mean ± 95 % CI";
+    format!("{}\nEpisodes per method and config: {}.\n", grid(title, &methods, &configs, labels, &value), episode_counts(summaries))
 }
 
 /// One table per config with every aggregate of every method.

@@ -10,7 +10,12 @@ use hsam_sim::{Action, Controller, ControllerError, DVec2, Env};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
+use std::sync::{Mutex, PoisonError};
+
+use rayon::prelude::*;
 use tch::{Device, Kind};
+
+use crate::{LoadedPolicy, TrainError};
 
 /// How actions are drawn from the policy.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -155,19 +160,45 @@ impl BatchController for LearnedController<'_> {
 /// Episodes a trained policy plays at once in [`evaluate_policy`].
 pub const EVAL_WIDTH: usize = 32;
 
+/// Seeds per task of [`evaluate_policy`]: each task plays its seeds in
+/// lockstep at [`EVAL_WIDTH`] on one worker thread.
+pub const EVAL_CHUNK: usize = 32;
+
 /// A trained policy's greedy play of the episodes of `seeds` (`hsam eval
-/// --checkpoint`, the learning benchmark): [`EVAL_WIDTH`] episodes in
-/// lockstep, one batched inference call per step. Results depend only on
-/// the config, the seeds and the weights (not on thread counts).
+/// --checkpoint`, `hsam reproduce`, the learning benchmark), on the CPU.
+/// The seeds are cut into chunks of [`EVAL_CHUNK`]; each chunk is played on
+/// a worker of `pool` with its own copy of the network,
+/// [`EVAL_WIDTH`] episodes in lockstep (one batched inference call per step).
+/// libtorch is set to one intra-op thread here, so the results (in seed
+/// order) depend only on the config, the seeds and the weights, not on the
+/// number of workers.
 pub fn evaluate_policy(
-    net: &ActorCritic,
+    policy: &LoadedPolicy,
     cfg: &hsam_sim::SimConfig,
     seeds: &[u64],
-    device: Device,
-    tick: &dyn Fn(),
-) -> Result<Vec<hsam_eval::EpisodeMetrics>, hsam_eval::EvalError> {
-    let mut ctrl = LearnedController::new(net, ActionMode::Deterministic, device);
-    hsam_eval::evaluate_lockstep(cfg, &mut ctrl, seeds, EVAL_WIDTH, tick)
+    pool: &rayon::ThreadPool,
+    tick: &(dyn Fn() + Sync),
+) -> Result<Vec<hsam_eval::EpisodeMetrics>, TrainError> {
+    tch::set_num_threads(1);
+    let prototype = Mutex::new(policy.try_clone()?);
+    let spare: Mutex<Vec<LoadedPolicy>> = Mutex::new(Vec::new());
+    let play = |chunk: &[u64]| {
+        let copy = spare.lock().unwrap_or_else(PoisonError::into_inner).pop();
+        let copy = match copy {
+            Some(c) => c,
+            None => prototype.lock().unwrap_or_else(PoisonError::into_inner).try_clone()?,
+        };
+        let mut ctrl = LearnedController::new(&copy.net, ActionMode::Deterministic, Device::Cpu);
+        let played = hsam_eval::evaluate_lockstep(cfg, &mut ctrl, chunk, EVAL_WIDTH, tick);
+        spare.lock().unwrap_or_else(PoisonError::into_inner).push(copy);
+        Ok(played?)
+    };
+    let chunks: Vec<Result<Vec<hsam_eval::EpisodeMetrics>, TrainError>> = pool.install(|| seeds.par_chunks(EVAL_CHUNK).map(play).collect());
+    let mut out = Vec::with_capacity(seeds.len());
+    for c in chunks {
+        out.extend(c?);
+    }
+    Ok(out)
 }
 
 impl Controller for LearnedController<'_> {

@@ -48,6 +48,8 @@ pub enum TrainError {
     NonFinite { iteration: u64, what: String },
     #[error("checkpoint: {0}")]
     Checkpoint(String),
+    #[error("{0}")]
+    Eval(#[from] hsam_eval::EvalError),
 }
 
 /// PPO diagnostics of one level (local or macro), averaged over minibatches.
@@ -453,6 +455,17 @@ impl LoadedPolicy {
         let net = ActorCritic::new(&vs.root(), meta.state.method, &meta.policy, &layout, InputScales::new(&meta.sim));
         load_weights(&vs, tensors)?;
         Ok(Self { vs, net, meta })
+    }
+
+    /// Another copy of the network with its own weights (same values and
+    /// ablation switch), e.g. for another thread.
+    pub fn try_clone(&self) -> Result<Self, TrainError> {
+        let layout = ObsLayout::new(&self.meta.sim);
+        let mut vs = VarStore::new(self.vs.device());
+        let mut net = ActorCritic::new(&vs.root(), self.meta.state.method, &self.meta.policy, &layout, InputScales::new(&self.meta.sim));
+        vs.copy(&self.vs)?;
+        net.ablate_hypergraph = self.net.ablate_hypergraph;
+        Ok(Self { vs, net, meta: self.meta.clone() })
     }
 }
 

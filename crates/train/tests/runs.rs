@@ -222,3 +222,30 @@ fn learned_allocation_keeps_targets_exclusive() {
         }
     }
 }
+
+/// `evaluate_policy` plays chunks of `EVAL_CHUNK` seeds on copies of the
+/// network: its results equal those chunks played one after the other by one
+/// controller, and do not depend on the number of worker threads.
+#[test]
+fn parallel_evaluation_equals_chunks_played_in_sequence() {
+    use hsam_train::{ActionMode, EVAL_CHUNK, EVAL_WIDTH, LearnedController, evaluate_policy};
+    let mut t = trainer(LearnedMethod::HyperSamarl, 5);
+    t.iterate().unwrap();
+    let policy = LoadedPolicy::new(t.checkpoint_meta(), &t.tensors(), Device::Cpu).unwrap();
+    let cfg = sim(3);
+    let seeds: Vec<u64> = (0..(2 * EVAL_CHUNK + 7) as u64).map(|k| 1000 + 17 * k).collect();
+    tch::set_num_threads(1);
+    let mut ctrl = LearnedController::new(&policy.net, ActionMode::Deterministic, Device::Cpu);
+    let sequential: Vec<_> =
+        seeds.chunks(EVAL_CHUNK).flat_map(|c| hsam_eval::evaluate_lockstep(&cfg, &mut ctrl, c, EVAL_WIDTH, &|| {}).unwrap()).collect();
+    for threads in [1, 3] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let ticks = std::sync::atomic::AtomicUsize::new(0);
+        let tick = || {
+            ticks.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        };
+        let parallel = evaluate_policy(&policy, &cfg, &seeds, &pool, &tick).unwrap();
+        assert_eq!(format!("{parallel:?}"), format!("{sequential:?}"), "{threads} threads");
+        assert_eq!(ticks.into_inner(), seeds.len());
+    }
+}
