@@ -40,43 +40,40 @@ impl Slot {
     }
 }
 
-/// Runs `f(index, item)` for every item: the first of `rayon::current_num_threads()`
-/// contiguous groups on the calling thread, the others on the pool, so that
-/// waking the pool's parked workers overlaps with work here (handing the whole
-/// batch to the pool cost 50–120 µs per call, against ≈ 6 µs per env-step).
-/// Items are independent, so the grouping changes no result; of several
-/// errors, the one of the lowest index is returned.
+/// Runs `f(index, item)` for every item, on the calling thread and on the
+/// pool's workers: each takes the next item not yet taken until none is
+/// left, so the calling thread starts at once and a worker that wakes late
+/// (waking parked rayon workers cost 50–120 µs per call, against ≈ 6 µs per
+/// env-step) takes only what remains. Items are independent, so who runs
+/// which changes no result; of several errors, the one of the lowest index
+/// is returned.
 fn for_each_here_and_on_pool<T: Send>(items: Vec<T>, f: impl Fn(usize, T) -> Result<(), String> + Sync) -> Result<(), String> {
-    let groups = rayon::current_num_threads().clamp(1, items.len().max(1));
-    let per = items.len().div_ceil(groups).max(1);
-    let first_error: std::sync::Mutex<Option<(usize, String)>> = std::sync::Mutex::new(None);
-    let run = |start: usize, group: Vec<T>| {
-        for (k, item) in group.into_iter().enumerate() {
-            if let Err(e) = f(start + k, item) {
-                let mut slot = first_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-                if slot.as_ref().is_none_or(|(i, _)| start + k < *i) {
-                    *slot = Some((start + k, e));
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::{Mutex, PoisonError};
+    let n = items.len();
+    let items: Vec<Mutex<Option<T>>> = items.into_iter().map(|t| Mutex::new(Some(t))).collect();
+    let next = AtomicUsize::new(0);
+    let first_error: Mutex<Option<(usize, String)>> = Mutex::new(None);
+    let work = || {
+        loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            let Some(item) = items.get(i).and_then(|m| m.lock().unwrap_or_else(PoisonError::into_inner).take()) else { return };
+            if let Err(e) = f(i, item) {
+                let mut slot = first_error.lock().unwrap_or_else(PoisonError::into_inner);
+                if slot.as_ref().is_none_or(|(j, _)| i < *j) {
+                    *slot = Some((i, e));
                 }
-                return;
             }
         }
     };
-    let mut items = items.into_iter();
-    let mine: Vec<T> = items.by_ref().take(per).collect();
+    let helpers = rayon::current_num_threads().clamp(1, n.max(1)) - 1;
     rayon::in_place_scope(|scope| {
-        let mut start = per;
-        loop {
-            let group: Vec<T> = items.by_ref().take(per).collect();
-            if group.is_empty() {
-                break;
-            }
-            let (run, at) = (&run, start);
-            scope.spawn(move |_| run(at, group));
-            start += per;
+        for _ in 0..helpers {
+            scope.spawn(|_| work());
         }
-        run(0, mine);
+        work();
     });
-    match first_error.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner) {
+    match first_error.into_inner().unwrap_or_else(PoisonError::into_inner) {
         Some((_, e)) => Err(e),
         None => Ok(()),
     }
