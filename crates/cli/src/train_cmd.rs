@@ -231,7 +231,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let (mut t, out) = match &a.resume {
         Some(dir) => {
             let (meta, tensors) = read_checkpoint(dir)?;
-            if !tensors.iter().any(|(n, _)| !n.starts_with(MODEL_PREFIX)) {
+            if !tensors.iter().any(|(n, _)| !n.starts_with(hsam_train::MODEL_PREFIX)) {
                 bail!(
                     "{}: a policy exported for shipping (weights only, `hsam export`): it can be evaluated and rendered, not resumed",
                     dir.display()
@@ -399,7 +399,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
     meta.state.open_episodes.clear();
     meta.state.recent_returns.clear();
     meta.state.adam_steps = 0;
-    let weights: Vec<(String, tch::Tensor)> = tensors.into_iter().filter(|(n, _)| n.starts_with(MODEL_PREFIX)).collect();
+    let weights: Vec<(String, tch::Tensor)> = tensors.into_iter().filter(|(n, _)| n.starts_with(hsam_train::MODEL_PREFIX)).collect();
     write_checkpoint(&a.out, &meta, &weights)?;
     eprintln!(
         "{}: {} weight tensors and the configs of {} -> {}",
@@ -410,9 +410,6 @@ pub fn export(a: ExportArgs) -> Result<()> {
     );
     Ok(())
 }
-
-/// Names of the network's tensors in a checkpoint (Adam's are `adam.*`).
-const MODEL_PREFIX: &str = "model.";
 
 #[derive(Args)]
 pub struct PlotArgs {

@@ -18,4 +18,6 @@ pub mod workload;
 pub use config::{TrainConfig, TrainConfigError};
 pub use controller::{ActionMode, EVAL_CHUNK, EVAL_WIDTH, LearnedController, evaluate_policy};
 pub use imitate::{Demos, ImitationConfig, ImitationReport};
-pub use trainer::{CHECKPOINT_FORMAT, CheckpointMeta, IterationStats, LevelStats, LoadedPolicy, TrainError, TrainState, Trainer};
+pub use trainer::{
+    CHECKPOINT_FORMAT, CheckpointMeta, IterationStats, LevelStats, LoadedPolicy, MODEL_PREFIX, TrainError, TrainState, Trainer,
+};

@@ -289,7 +289,7 @@ impl Trainer {
 
     /// Weights and optimiser moments as named tensors (for checkpoints).
     pub fn tensors(&self) -> Vec<(String, Tensor)> {
-        let mut v: Vec<(String, Tensor)> = self.vs.variables().into_iter().map(|(k, t)| (format!("model.{k}"), t)).collect();
+        let mut v: Vec<(String, Tensor)> = self.vs.variables().into_iter().map(|(k, t)| (format!("{MODEL_PREFIX}{k}"), t)).collect();
         v.extend(self.opt.state());
         v.sort_by(|a, b| a.0.cmp(&b.0));
         v
@@ -336,7 +336,7 @@ impl Trainer {
 fn load_weights(vs: &VarStore, tensors: &[(String, Tensor)]) -> Result<(), TrainError> {
     let vars = vs.variables();
     for (name, var) in &vars {
-        let key = format!("model.{name}");
+        let key = format!("{MODEL_PREFIX}{name}");
         let t = tensors
             .iter()
             .find(|(n, _)| *n == key)
@@ -352,7 +352,7 @@ fn load_weights(vs: &VarStore, tensors: &[(String, Tensor)]) -> Result<(), Train
         let mut v = var.shallow_clone();
         tch::no_grad(|| v.copy_(t));
     }
-    if let Some((n, _)) = tensors.iter().find(|(n, _)| n.strip_prefix("model.").is_some_and(|k| !vars.contains_key(k))) {
+    if let Some((n, _)) = tensors.iter().find(|(n, _)| n.strip_prefix(MODEL_PREFIX).is_some_and(|k| !vars.contains_key(k))) {
         return Err(TrainError::Checkpoint(format!(
             "the checkpoint has weight `{n}` that this model lacks (another method or config shape?)"
         )));
@@ -435,6 +435,10 @@ impl Trainer {
         Ok(t)
     }
 }
+
+/// The prefix of the network's weights among a checkpoint's tensors (the
+/// others are optimizer moments and training state).
+pub const MODEL_PREFIX: &str = "model.";
 
 /// A trained policy loaded for inference.
 pub struct LoadedPolicy {
