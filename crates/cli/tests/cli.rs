@@ -66,6 +66,12 @@ fn absurd_sizes() {
 }
 
 #[test]
+fn negative_entropy_coefficients() {
+    bad_config(&format!("{GOOD}\n[train]\nent_coef = -0.01\n"), &["train.ent_coef", ">= 0", "-0.01"]);
+    bad_config(&format!("{GOOD}\n[train]\nlocal_ent_coef = -1.0\n"), &["train.local_ent_coef", ">= 0", "-1"]);
+}
+
+#[test]
 fn zero_robots() {
     bad_config(&GOOD.replace("count = 2\nstart_ring_radius", "count = 0\nstart_ring_radius"), &["sim.robots.count", "at least 1"]);
 }

@@ -48,6 +48,11 @@ pub struct TrainConfig {
     /// Entropy coefficient κ (paper: 0.01).
     #[serde(default = "d_ent")]
     pub ent_coef: f64,
+    /// Entropy coefficient of the local (velocity) level alone, when it
+    /// should differ from `ent_coef` (which then applies to the macro level
+    /// only). Unset: `ent_coef` for both, as in the paper.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub local_ent_coef: Option<f64>,
     /// Value-loss coefficient.
     #[serde(default = "d_vf")]
     pub vf_coef: f64,
@@ -147,6 +152,7 @@ impl Default for TrainConfig {
             gae_lambda: d_lambda(),
             clip_coef: d_clip(),
             ent_coef: d_ent(),
+            local_ent_coef: None,
             vf_coef: d_vf(),
             value_clip: d_clip(),
             huber_delta: d_huber(),
@@ -217,7 +223,7 @@ impl TrainConfig {
                 return e(f, "a number in [0, 1]", &v);
             }
         }
-        for (f, v) in [("ent_coef", self.ent_coef), ("vf_coef", self.vf_coef)] {
+        for (f, v) in [("ent_coef", self.ent_coef), ("local_ent_coef", self.local_ent_coef.unwrap_or(0.0)), ("vf_coef", self.vf_coef)] {
             if !(v.is_finite() && v >= 0.0) {
                 return e(f, "a finite number >= 0", &v);
             }

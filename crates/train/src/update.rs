@@ -160,7 +160,7 @@ impl Trainer {
         let target = floats(li.iter().map(|&i| local_target[i]).collect());
         let vl_local = value_loss(&v_local, &old_v, &target, t.value_clip, t.huber_delta);
         let ent_local = entropy.mean(Kind::Float);
-        let mut loss = &pg_local - &ent_local * t.ent_coef + &vl_local * t.vf_coef;
+        let mut loss = &pg_local - &ent_local * t.local_ent_coef.unwrap_or(t.ent_coef) + &vl_local * t.vf_coef;
         let local_stats = LevelStats::of_losses(&pg_local, &vl_local, &ent_local, kl, cf);
         let mut macro_stats = None;
 

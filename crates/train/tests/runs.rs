@@ -249,3 +249,19 @@ fn parallel_evaluation_equals_chunks_played_in_sequence() {
         assert_eq!(ticks.into_inner(), seeds.len());
     }
 }
+
+/// `local_ent_coef` weighs the local level's entropy alone: equal to
+/// `ent_coef` it is the run without it, bit for bit; zero changes the run.
+#[test]
+fn local_entropy_coefficient_applies_to_the_local_level() {
+    let run = |local: Option<f64>| {
+        let (p, mut t) = small();
+        t.local_ent_coef = local;
+        let mut tr = Trainer::new(sim(3), p, t, LearnedMethod::MlpSamarl, 2, Device::Cpu).unwrap();
+        tr.iterate().unwrap();
+        weights(&tr)
+    };
+    let paper = run(None);
+    assert_eq!(run(Some(TrainConfig::default().ent_coef)), paper);
+    assert_ne!(run(Some(0.0)), paper);
+}
