@@ -167,7 +167,7 @@ fn panels(summaries: &[Summary], configs: &[&str]) -> Vec<Panel> {
     Score::ALL
         .iter()
         .map(|&score| Panel {
-            title: score.title(),
+            title: score.title().to_string(),
             bars: configs
                 .iter()
                 .flat_map(|c| {

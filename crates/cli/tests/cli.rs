@@ -423,9 +423,9 @@ fn smoke_reproduce_writes_table_and_figure_and_refuses_wrong_checkpoints() {
     assert!(stdout.contains("(93)") && stdout.contains("(82)"), "{stdout}");
     assert!(stdout.contains("no checkpoint (95)"), "{stdout}");
     assert!(stdout.contains("`checkpoints/3r5h10p/mlp-samarl`") && stdout.contains("1,003,520 env steps"), "{stdout}");
-    let shipped = ["3r5h10p", "5r5h10p", "5r10h20p"]
+    let shipped = hsam_eval::paper::CONFIGS
         .iter()
-        .flat_map(|c| ["hyper-samarl", "mlp-samarl", "rta-samarl"].map(|m| root().join("checkpoints").join(c).join(m)))
+        .flat_map(|c| hsam_policy::LearnedMethod::ALL.map(|m| root().join("checkpoints").join(c).join(m.name())))
         .filter(|d| d.exists())
         .count();
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();

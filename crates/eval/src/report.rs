@@ -55,10 +55,10 @@ impl Score {
     }
 
     /// `Allocation score (AS)` / `Social score (SS)`.
-    pub fn title(self) -> String {
+    pub fn title(self) -> &'static str {
         match self {
-            Score::Allocation => "Allocation score (AS)".to_string(),
-            Score::Social => "Social score (SS)".to_string(),
+            Score::Allocation => "Allocation score (AS)",
+            Score::Social => "Social score (SS)",
         }
     }
 

@@ -1,6 +1,8 @@
 //! A trained policy as a [`Controller`], so the evaluation harness, the
 //! renderer and the benchmarks drive it like any classical method.
 
+use std::sync::{Mutex, PoisonError};
+
 use hsam_baselines::Allocator;
 use hsam_eval::BatchController;
 use hsam_policy::ActorCritic;
@@ -10,8 +12,6 @@ use hsam_sim::{Action, Controller, ControllerError, DVec2, Env};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
-use std::sync::{Mutex, PoisonError};
-
 use rayon::prelude::*;
 use tch::{Device, Kind};
 
