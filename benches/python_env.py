@@ -7,7 +7,9 @@ Measures, on one config (default 5r10h20p):
   parallel_env+sample  the same with gymnasium's space.sample(mask=...) per agent;
   VecEnv        hsam.VecEnv(num_envs=64) with the same kind of random actions, vectorised;
   VecEnv drive  the same envs, robots driving at 1 m/s straight to their (random) targets, so
-                that they leave the crowd as hsam bench sim's ORCA robots do.
+                that they leave the crowd as hsam bench sim's ORCA robots do;
+  VecEnv core   the extension's own step (`VecEnv._vec.step`) in a loop with fixed actions
+                (every target "keep", one velocity block): the binding without the Python caller.
 Prints one JSON line. Usage: python benches/python_env.py [--config C] [--seconds S]
 """
 
@@ -77,6 +79,19 @@ def vec_env_rate(config, seconds, num_envs, drive=False):
     return steps / (time.perf_counter() - t0)
 
 
+def vec_core_rate(config, seconds, num_envs):
+    vec = hsam.VecEnv(config, num_envs, 0)
+    vec.reset()
+    targets = np.full((num_envs, vec.num_robots), vec.num_pois, np.int64)
+    v = np.random.default_rng(0).uniform(-1.0, 1.0, (num_envs, vec.num_robots, 2))
+    calls = 0
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        vec._vec.step(targets, v)
+        calls += 1
+    return calls * num_envs / (time.perf_counter() - t0)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="5r10h20p")
@@ -89,6 +104,7 @@ def main():
         "parallel_env_sample_steps_per_s": parallel_env_rate(a.config, a.seconds, True),
         "vec_env_steps_per_s": vec_env_rate(a.config, a.seconds, a.num_envs),
         "vec_env_drive_steps_per_s": vec_env_rate(a.config, a.seconds, a.num_envs, drive=True),
+        "vec_env_core_steps_per_s": vec_core_rate(a.config, a.seconds, a.num_envs),
         "num_envs": a.num_envs,
     }
     print(json.dumps(out))

@@ -70,7 +70,7 @@ SCRIPT = textwrap.dedent(
 
 def test_vec_env_results_do_not_depend_on_the_thread_count():
     digests = set()
-    for threads in ("1", "2"):
+    for threads in ("1", "2", "3"):
         out = subprocess.run([sys.executable, "-c", SCRIPT], env={**os.environ, "RAYON_NUM_THREADS": threads}, capture_output=True, text=True, check=True)
         digests.add(out.stdout.strip())
     assert len(digests) == 1

@@ -7,7 +7,6 @@ use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use rayon::prelude::*;
 
 use crate::obs::{ObsBuf, Scratch, Sizes};
 use crate::overrides;
@@ -41,22 +40,31 @@ impl Slot {
 }
 
 /// Runs `f(index, item)` for every item, on the calling thread and on the
-/// pool's workers: each takes the next item not yet taken until none is
-/// left, so the calling thread starts at once and a worker that wakes late
-/// (waking parked rayon workers cost 50–120 µs per call, against ≈ 6 µs per
-/// env-step) takes only what remains. Items are independent, so who runs
-/// which changes no result; of several errors, the one of the lowest index
-/// is returned.
-fn for_each_here_and_on_pool<T: Send>(items: Vec<T>, f: impl Fn(usize, T) -> Result<(), String> + Sync) -> Result<(), String> {
-    use std::sync::atomic::{AtomicUsize, Ordering};
+/// `helpers` pool's workers: the calling thread takes items from the front,
+/// the workers from the back, until none is left. So the calling thread starts
+/// at once, a worker that wakes late (waking a parked worker costs 20–120 µs
+/// per call on a VM, against ≈ 6 µs per env-step) takes only what remains,
+/// and an env stays on the same core from call to call (its ≈ 30 KB of state
+/// in that core's cache: measured ≈ 10 % faster than taking items in turn).
+/// Items are independent, so who runs which changes no result; of several
+/// errors, the one of the lowest index is returned.
+fn for_each_here_and_on_pool<T: Send>(
+    helpers: Option<&rayon::ThreadPool>,
+    items: Vec<T>,
+    f: impl Fn(usize, T) -> Result<(), String> + Sync,
+) -> Result<(), String> {
     use std::sync::{Mutex, PoisonError};
     let n = items.len();
     let items: Vec<Mutex<Option<T>>> = items.into_iter().map(|t| Mutex::new(Some(t))).collect();
-    let next = AtomicUsize::new(0);
+    let left = Mutex::new(0..n);
     let first_error: Mutex<Option<(usize, String)>> = Mutex::new(None);
-    let work = || {
+    let work = |from_back: bool| {
         loop {
-            let i = next.fetch_add(1, Ordering::Relaxed);
+            let next = {
+                let mut left = left.lock().unwrap_or_else(PoisonError::into_inner);
+                if from_back { left.next_back() } else { left.next() }
+            };
+            let Some(i) = next else { return };
             let Some(item) = items.get(i).and_then(|m| m.lock().unwrap_or_else(PoisonError::into_inner).take()) else { return };
             if let Err(e) = f(i, item) {
                 let mut slot = first_error.lock().unwrap_or_else(PoisonError::into_inner);
@@ -66,17 +74,35 @@ fn for_each_here_and_on_pool<T: Send>(items: Vec<T>, f: impl Fn(usize, T) -> Res
             }
         }
     };
-    let helpers = rayon::current_num_threads().clamp(1, n.max(1)) - 1;
-    rayon::in_place_scope(|scope| {
-        for _ in 0..helpers {
-            scope.spawn(|_| work());
-        }
-        work();
-    });
+    match helpers {
+        Some(pool) if n > 1 => pool.in_place_scope(|scope| {
+            for _ in 0..pool.current_num_threads().min(n - 1) {
+                scope.spawn(|_| work(true));
+            }
+            work(false);
+        }),
+        _ => work(false),
+    }
     match first_error.into_inner().unwrap_or_else(PoisonError::into_inner) {
         Some((_, e)) => Err(e),
         None => Ok(()),
     }
+}
+
+/// The workers that step envs beside the calling thread: one fewer than
+/// rayon's thread count (`RAYON_NUM_THREADS`, default: the cores), so that
+/// the caller and its helpers never outnumber the cores; `None` for one thread.
+fn helper_pool() -> PyResult<Option<rayon::ThreadPool>> {
+    let helpers = rayon::current_num_threads().saturating_sub(1);
+    if helpers == 0 {
+        return Ok(None);
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(helpers)
+        .thread_name(|i| format!("hsam-vec-{i}"))
+        .build()
+        .map(Some)
+        .map_err(|e| PyRuntimeError::new_err(format!("VecSim: cannot start its {helpers} worker threads: {e}")))
 }
 
 /// What one env reports from a step besides its observation.
@@ -95,6 +121,7 @@ struct Ended {
 pub struct VecSim {
     slots: Vec<Slot>,
     sizes: Sizes,
+    helpers: Option<rayon::ThreadPool>,
 }
 
 #[pymethods]
@@ -123,7 +150,7 @@ impl VecSim {
             });
         }
         let sizes = Sizes::new(&slots[0].env);
-        Ok(Self { slots, sizes })
+        Ok(Self { slots, sizes, helpers: helper_pool()? })
     }
 
     /// Restarts every env at its first episode (base seeds `seed + n` when
@@ -132,15 +159,16 @@ impl VecSim {
     fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
         let sizes = self.sizes;
         let mut buf = ObsBuf::new(sizes, self.slots.len());
-        let slots = &mut self.slots;
+        let (slots, helpers) = (&mut self.slots, self.helpers.as_ref());
+        let work: Vec<_> = slots.iter_mut().zip(buf.chunks()).collect();
         py.detach(|| {
-            slots.par_iter_mut().zip(buf.chunks()).enumerate().try_for_each(|(n, (slot, chunk))| {
+            for_each_here_and_on_pool(helpers, work, |n, (slot, chunk)| {
                 if let Some(s) = seed {
                     slot.base = s.wrapping_add(n as u64);
                 }
                 slot.start(0).map_err(|e| format!("env {n}: {e}"))?;
                 crate::obs::write(&slot.env, &sizes, &mut slot.scratch, chunk);
-                Ok::<(), String>(())
+                Ok(())
             })
         })
         .map_err(PyRuntimeError::new_err)?;
@@ -170,7 +198,7 @@ impl VecSim {
         let mut rewards = vec![0f32; e * r];
         let mut conflicts = vec![false; e * r];
         let mut ended = vec![Ended::default(); e];
-        let slots = &mut self.slots;
+        let (slots, helpers) = (&mut self.slots, self.helpers.as_ref());
         // Check every env's action before stepping any, so an error leaves all envs as they were.
         for (n, slot) in slots.iter_mut().enumerate() {
             let (t, v) = (&targets[n * r..(n + 1) * r], &velocities[n * 2 * r..(n + 1) * 2 * r]);
@@ -180,7 +208,7 @@ impl VecSim {
         let work: Vec<_> =
             slots.iter_mut().zip(buf.chunks()).zip(rewards.chunks_mut(r).zip(conflicts.chunks_mut(r)).zip(ended.iter_mut())).collect();
         py.detach(|| {
-            for_each_here_and_on_pool(work, |n, ((slot, obs), ((rew, conf), end))| {
+            for_each_here_and_on_pool(helpers, work, |n, ((slot, obs), ((rew, conf), end))| {
                 slot.env.step_into(&slot.action, &mut slot.outcome).map_err(|e| format!("env {n}: {e}"))?;
                 slot.fold.observe(&slot.env, &slot.outcome);
                 for (x, &y) in rew.iter_mut().zip(&slot.outcome.rewards) {
