@@ -117,7 +117,31 @@ struct CheckArgs {
     files: Vec<PathBuf>,
 }
 
+/// Makes glibc's malloc keep freed memory for reuse instead of handing it
+/// back to the kernel. Its defaults return a freed block to the kernel as soon
+/// as more than twice the largest recent block is free at the heap's top, or
+/// unmap it when it was mmap'ed, so libtorch's per-operation tensors (MBs each
+/// in a PPO update) are faulted in page by page again on every operation:
+/// measured, 25 million page faults and 56 s of kernel time in a 7.4 min
+/// `hsam bench train --method hyper-samarl --iterations 1 --threads 1`, 2.8
+/// million and 9 s with these settings (BENCHMARKS.md). Memory stays at the
+/// process's peak instead.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn keep_freed_memory() {
+    // SAFETY: mallopt only sets the allocator's parameters; it is called first
+    // thing in main, before any other thread exists.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn keep_freed_memory() {}
+
 fn main() -> ExitCode {
+    keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Reproduce(a) => reproduce::reproduce(a),
