@@ -53,6 +53,9 @@ struct RunFile {
     init: String,
     /// Demonstration episodes for `imitate:METHOD`.
     demos: Option<usize>,
+    /// Keep the policy of every checkpoint (`hsam train --snapshots`).
+    #[serde(default)]
+    snapshots: bool,
 }
 
 /// `a/./b/../c` as `a/c`: `.` dropped, `..` cancelling the component before it (lexically).
@@ -86,6 +89,7 @@ pub struct Run {
     pub steps: u64,
     pub init: Init,
     pub demos: Option<usize>,
+    pub snapshots: bool,
 }
 
 /// A checked plan: every field valid, every config loadable, names unique.
@@ -137,6 +141,7 @@ impl Plan {
                 steps: r.steps,
                 init,
                 demos: r.demos,
+                snapshots: r.snapshots,
             });
         }
         Ok(Self { jobs: file.jobs, runs })
@@ -190,6 +195,9 @@ pub fn train_args(run: &Run, state: State) -> Option<Vec<String>> {
                 args.extend(["--demos".into(), n.to_string()]);
             }
         }
+    }
+    if run.snapshots {
+        args.push("--snapshots".into());
     }
     args.extend(["--steps".into(), run.steps.to_string(), "--threads".into(), "1".into(), "--quiet".into()]);
     Some(args)
@@ -344,6 +352,7 @@ mod tests {
             steps: 1000,
             init: Init::Imitate(hsam_baselines::Method::GreedyOrca),
             demos: Some(30),
+            snapshots: false,
         };
         let fresh = train_args(&run, State::Fresh).unwrap().join(" ");
         assert_eq!(
@@ -353,6 +362,8 @@ mod tests {
         let partial = train_args(&run, State::Partial(500)).unwrap().join(" ");
         assert_eq!(partial, "train --resume /x/runs/a --steps 1000 --threads 1 --quiet");
         assert_eq!(train_args(&run, State::Done(1000)), None);
+        let kept = train_args(&Run { snapshots: true, ..run.clone() }, State::Partial(500)).unwrap().join(" ");
+        assert_eq!(kept, "train --resume /x/runs/a --snapshots --steps 1000 --threads 1 --quiet");
         let dir = tempfile::tempdir().unwrap();
         assert_eq!(state(&Run { dir: dir.path().join("none"), ..run }).unwrap(), State::Fresh);
     }

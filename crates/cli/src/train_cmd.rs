@@ -1,13 +1,13 @@
 //! `hsam train`: MAPPO training with a progress bar, a CSV log, periodic
 //! validation and atomic checkpoints.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use hsam_eval::{Split, Summary, evaluate_lockstep, scenario_seeds};
 use hsam_policy::LearnedMethod;
-use hsam_train::{ActionMode, IterationStats, LearnedController, TrainError, Trainer};
+use hsam_train::{ActionMode, CheckpointMeta, IterationStats, LearnedController, TrainError, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tch::Device;
@@ -88,6 +88,12 @@ pub struct TrainArgs {
     /// Demonstration episodes for --init imitate:METHOD (overrides [train.imitation] episodes).
     #[arg(long)]
     demos: Option<usize>,
+    /// At every checkpoint, also keep the policy as it is then (weights and
+    /// configs, what `hsam export` writes) in DIR/snapshots/<env steps, 10
+    /// digits>/, to choose an iteration on validation scenarios
+    /// (`hsam eval --checkpoint DIR/snapshots/… --split validation`).
+    #[arg(long)]
+    snapshots: bool,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -327,7 +333,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
         write_atomic(&log_path, csv_of(&rows)?.as_bytes())?;
         if s.iteration.is_multiple_of(t.train.checkpoint_every) || last {
             // The episodes in progress are saved too: they go on, here and after --resume.
-            write_checkpoint(&out, &t.checkpoint_meta(), &t.tensors())?;
+            let (meta, tensors) = (t.checkpoint_meta(), t.tensors());
+            write_checkpoint(&out, &meta, &tensors)?;
+            if a.snapshots {
+                let (meta, weights) = policy_only(meta, tensors);
+                write_checkpoint(&snapshot_dir(&out, t.env_steps), &meta, &weights)?;
+            }
         }
     }
     bar.finish_and_clear();
@@ -388,18 +399,28 @@ pub struct ExportArgs {
     out: PathBuf,
 }
 
-/// A trained policy to ship: the network's weights and the configs, without
-/// Adam's moments or the episodes in progress (a third of the tensors, a
-/// few kB of JSON). `eval`, `render` and `reproduce` load it like a run;
-/// `train --resume` refuses it.
-pub fn export(a: ExportArgs) -> Result<()> {
-    let (mut meta, tensors) = read_checkpoint(&a.checkpoint)?;
-    hsam_train::LoadedPolicy::new(meta.clone(), &tensors, tch::Device::Cpu)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", a.checkpoint.display()))?;
+/// Where `train --snapshots` keeps the policy of `env_steps`.
+pub fn snapshot_dir(run: &Path, env_steps: u64) -> PathBuf {
+    run.join("snapshots").join(format!("{env_steps:010}"))
+}
+
+/// A checkpoint reduced to the policy: the network's weights and the
+/// configs, without Adam's moments or the episodes in progress.
+fn policy_only(mut meta: CheckpointMeta, tensors: Vec<(String, tch::Tensor)>) -> (CheckpointMeta, Vec<(String, tch::Tensor)>) {
     meta.state.open_episodes.clear();
     meta.state.recent_returns.clear();
     meta.state.adam_steps = 0;
-    let weights: Vec<(String, tch::Tensor)> = tensors.into_iter().filter(|(n, _)| n.starts_with(hsam_train::MODEL_PREFIX)).collect();
+    (meta, tensors.into_iter().filter(|(n, _)| n.starts_with(hsam_train::MODEL_PREFIX)).collect())
+}
+
+/// A trained policy to ship: [`policy_only`] (a third of the tensors, a
+/// few kB of JSON). `eval`, `render` and `reproduce` load it like a run;
+/// `train --resume` refuses it.
+pub fn export(a: ExportArgs) -> Result<()> {
+    let (meta, tensors) = read_checkpoint(&a.checkpoint)?;
+    hsam_train::LoadedPolicy::new(meta.clone(), &tensors, tch::Device::Cpu)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", a.checkpoint.display()))?;
+    let (meta, weights) = policy_only(meta, tensors);
     write_checkpoint(&a.out, &meta, &weights)?;
     eprintln!(
         "{}: {} weight tensors and the configs of {} -> {}",

@@ -186,10 +186,14 @@ fn smoke_train_resume_eval_render_plot() {
     assert_eq!(log.lines().count(), 3, "{log}");
     assert!(run.join("checkpoint.safetensors").exists() && run.join("checkpoint.json").exists());
 
-    let o = hsam(&["train", "--quiet", "--resume", r, "--steps", "96"]);
+    let o = hsam(&["train", "--quiet", "--resume", r, "--steps", "96", "--snapshots"]);
     assert!(o.status.success(), "{}", text(&o).1);
     let log = std::fs::read_to_string(run.join("train_log.csv")).unwrap();
     assert_eq!(log.lines().count(), 4, "{log}");
+    // --snapshots kept the policy of the one checkpoint it wrote (96 env steps), as `export` would.
+    let kept: Vec<String> =
+        std::fs::read_dir(run.join("snapshots")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(kept, ["0000000096"]);
 
     let o = hsam(&["eval", "--quiet", "--checkpoint", r, "--method", "greedy-orca", "--episodes", "2"]);
     let (stdout, err) = text(&o);
@@ -204,6 +208,13 @@ fn smoke_train_resume_eval_render_plot() {
     assert!(std::fs::metadata(shipped.join("checkpoint.safetensors")).unwrap().len() < full / 2);
     let o2 = hsam(&["eval", "--quiet", "--checkpoint", shipped.to_str().unwrap(), "--method", "greedy-orca", "--episodes", "2"]);
     assert_eq!(text(&o2).0, stdout.replace(r, shipped.to_str().unwrap()), "{}", text(&o2).1);
+    let snapshot = run.join("snapshots/0000000096");
+    assert_eq!(
+        std::fs::read(snapshot.join("checkpoint.safetensors")).unwrap(),
+        std::fs::read(shipped.join("checkpoint.safetensors")).unwrap()
+    );
+    let o3 = hsam(&["eval", "--quiet", "--checkpoint", snapshot.to_str().unwrap(), "--method", "greedy-orca", "--episodes", "2"]);
+    assert_eq!(text(&o3).0, stdout.replace(r, snapshot.to_str().unwrap()), "{}", text(&o3).1);
     let o = hsam(&["train", "--quiet", "--resume", shipped.to_str().unwrap(), "--steps", "200"]);
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("not resumed") && !shipped.join("train.lock").exists(), "{err}");
