@@ -264,19 +264,19 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 if !a.quiet {
                     eprintln!("imitation: {} demonstration episodes of {} ...", cfg.episodes, demonstrator.name());
                 }
-                let demos = hsam_train::imitate::collect(&t.sim, &baselines, demonstrator, a.seed, cfg.episodes, t.train.gamma)?;
-                let report = t.imitate(&demos, &cfg)?;
                 let show = |x: Option<f64>| x.map_or_else(|| "n/a".to_string(), |v| format!("{v:.3}"));
-                eprintln!(
-                    "imitation of {}: {} robot-steps, {} epochs, held-out macro agreement {}, velocity error {} m/s, critic EV {} ({:.0} s)",
-                    report.demonstrator,
-                    report.robot_steps,
-                    report.epochs,
-                    show(report.macro_agreement),
-                    show(report.local_velocity_error),
-                    show(report.local_explained_variance),
-                    report.seconds
-                );
+                let report = t.warm_start(&baselines, demonstrator, &cfg, &mut |round, r| {
+                    let what = if round == 0 { format!("imitation of {}", r.demonstrator) } else { format!("DAgger round {round}") };
+                    eprintln!(
+                        "{what}: {} robot-steps, {} epochs, held-out macro agreement {}, velocity error {} m/s, critic EV {} ({:.0} s)",
+                        r.robot_steps,
+                        r.epochs,
+                        show(r.macro_agreement),
+                        show(r.local_velocity_error),
+                        show(r.local_explained_variance),
+                        r.seconds
+                    );
+                })?;
                 t.imitation = Some(report);
             }
             (t, out.clone())

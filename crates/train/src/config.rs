@@ -201,6 +201,7 @@ impl TrainConfig {
             ("imitation.episodes", self.imitation.episodes, 1_000_000),
             ("imitation.epochs", self.imitation.epochs, 10_000),
             ("imitation.batch_size", self.imitation.batch_size, 1_000_000),
+            ("imitation.dagger_rounds", self.imitation.dagger_rounds, 100),
         ] {
             if v > max {
                 return Err(TrainConfigError { field: f, expected: "a value within its bound", got: format!("{v} (bound {max})") });

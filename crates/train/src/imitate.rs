@@ -28,6 +28,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use crate::adam::Adam;
+use crate::controller::{ActionMode, LearnedController};
 use crate::ppo::huber;
 use crate::rollout::{critic_inputs, observations};
 use crate::trainer::{TrainError, Trainer};
@@ -66,22 +67,60 @@ pub fn collect(
     episodes: usize,
     gamma: f64,
 ) -> Result<Demos, TrainError> {
+    record(sim, baselines, method, None, seed, 0..episodes as u64, gamma)
+}
+
+/// DAgger's data (Ross, Gordon and Bagnell, 2011): episodes driven by
+/// `learner`, every robot-step labelled with what `method` would do in
+/// that state (the classical methods act from the env's state alone), so
+/// the clone is taught in the states its own mistakes lead to. `round` ≥ 1
+/// picks scenarios no other round or the demonstrations use.
+#[allow(clippy::too_many_arguments)]
+pub fn collect_on_learner(
+    sim: &SimConfig,
+    baselines: &BaselineConfig,
+    method: Method,
+    learner: &mut dyn Controller,
+    seed: u64,
+    episodes: usize,
+    round: usize,
+    gamma: f64,
+) -> Result<Demos, TrainError> {
+    let first = (round * episodes) as u64;
+    record(sim, baselines, method, Some(learner), seed, first..first + episodes as u64, gamma)
+}
+
+/// Records the robot-steps of the demonstration scenarios `indices`, labelled
+/// by `method`, driven by `driver` (`None`: by `method` itself).
+fn record(
+    sim: &SimConfig,
+    baselines: &BaselineConfig,
+    method: Method,
+    mut driver: Option<&mut dyn Controller>,
+    seed: u64,
+    indices: std::ops::Range<u64>,
+    gamma: f64,
+) -> Result<Demos, TrainError> {
     let layout = ObsLayout::new(sim);
     let n = sim.robots.count;
     let v_max = sim.robots.v_pref;
-    let mut out = Vec::with_capacity(episodes);
-    for e in 0..episodes {
-        let s = scenario_seed(Split::Train, seed, DEMO_SCENARIO_OFFSET + e as u64);
+    let fail = |who: &str, e: &dyn std::fmt::Display| TrainError::Checkpoint(format!("{who} {}: {e}", method.name()));
+    let mut out = Vec::with_capacity(indices.clone().count());
+    for e in indices {
+        let s = scenario_seed(Split::Train, seed, DEMO_SCENARIO_OFFSET + e);
         let mut env = Env::new(sim.clone(), s)?;
         let mut ctrl = method.build(baselines);
-        ctrl.reset(&env, s).map_err(|e| TrainError::Checkpoint(format!("demonstrator {}: {e}", method.name())))?;
+        ctrl.reset(&env, s).map_err(|e| fail("demonstrator", &e))?;
+        if let Some(d) = driver.as_deref_mut() {
+            d.reset(&env, s).map_err(|e| fail("learner imitating", &e))?;
+        }
         let mut steps: Vec<Vec<DemoStep>> = (0..n).map(|_| Vec::new()).collect();
         // Step rewards, per robot; turned into discounted returns at the episode's end.
         let mut rewards: Vec<Vec<f64>> = (0..n).map(|_| Vec::new()).collect();
-        let mut action = Action::zeros(n);
+        let (mut action, mut driven) = (Action::zeros(n), Action::zeros(n));
         while !env.is_done() {
             action.clear(n);
-            ctrl.act(&env, &mut action).map_err(|e| TrainError::Checkpoint(format!("demonstrator {}: {e}", method.name())))?;
+            ctrl.act(&env, &mut action).map_err(|e| fail("demonstrator", &e))?;
             let views = observations(&env, &layout).into_iter().zip(critic_inputs(&env, &layout));
             for (i, (robot_steps, (mut o, c))) in steps.iter_mut().zip(views).enumerate() {
                 let v = action.velocities[i].clamp_length_max(v_max);
@@ -95,7 +134,14 @@ pub fn collect(
                 }
                 robot_steps.push(DemoStep { obs: o, critic: c, velocity: [v.x as f32, v.y as f32], target, ret: 0.0 });
             }
-            let outcome = env.step(&action)?;
+            let outcome = match driver.as_deref_mut() {
+                Some(d) => {
+                    driven.clear(n);
+                    d.act(&env, &mut driven).map_err(|e| fail("learner imitating", &e))?;
+                    env.step(&driven)?
+                }
+                None => env.step(&action)?,
+            };
             for (r, &x) in rewards.iter_mut().zip(&outcome.rewards) {
                 r.push(x);
             }
@@ -133,6 +179,15 @@ pub struct ImitationConfig {
     /// Share of demonstration episodes held out to measure agreement.
     #[serde(default = "d_held_out")]
     pub held_out: f64,
+    /// DAgger rounds after the first cloning: each plays `episodes` more
+    /// episodes with the clone driving and the demonstrator labelling, adds
+    /// them to the data and clones again (0: plain behaviour cloning).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub dagger_rounds: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 fn d_episodes() -> usize {
@@ -153,7 +208,14 @@ fn d_held_out() -> f64 {
 
 impl Default for ImitationConfig {
     fn default() -> Self {
-        Self { episodes: d_episodes(), epochs: d_epochs(), batch_size: d_batch(), learning_rate: d_lr(), held_out: d_held_out() }
+        Self {
+            episodes: d_episodes(),
+            epochs: d_epochs(),
+            batch_size: d_batch(),
+            learning_rate: d_lr(),
+            held_out: d_held_out(),
+            dagger_rounds: 0,
+        }
     }
 }
 
@@ -176,18 +238,57 @@ pub struct ImitationReport {
     pub seconds: f64,
 }
 
+/// Episodes held out of `episodes`: the `share`, at least one when there
+/// are two or more (and the share is not 0), never all.
+fn held_out(episodes: usize, share: f64) -> usize {
+    let n = (episodes as f64 * share).round() as usize;
+    if share > 0.0 { n.max(1) } else { 0 }.min(episodes.saturating_sub(1))
+}
+
 /// Held-out (macro agreement, mean velocity error, local critic explained variance).
 type Agreement = (Option<f64>, Option<f64>, Option<f64>);
 
 impl Trainer {
+    /// The imitation warm start: `cfg.episodes` demonstrations of
+    /// `demonstrator`, behaviour cloning, then `cfg.dagger_rounds` DAgger
+    /// rounds (the clone, deterministic, drives `cfg.episodes` new episodes,
+    /// the demonstrator labels them, all data so far is cloned again).
+    /// `on_round(k, report)` hears of round k (0: the first cloning).
+    pub fn warm_start(
+        &mut self,
+        baselines: &BaselineConfig,
+        demonstrator: Method,
+        cfg: &ImitationConfig,
+        on_round: &mut dyn FnMut(usize, &ImitationReport),
+    ) -> Result<ImitationReport, TrainError> {
+        let start = std::time::Instant::now();
+        let mut demos = collect(&self.sim, baselines, demonstrator, self.seed, cfg.episodes, self.train.gamma)?;
+        // The same demonstration episodes stay held out in every round.
+        let held = held_out(demos.episodes.len(), cfg.held_out);
+        let mut report = self.clone_from(&demos, held, cfg)?;
+        on_round(0, &report);
+        for round in 1..=cfg.dagger_rounds {
+            let mut learner = LearnedController::new(&self.net, ActionMode::Deterministic, self.device);
+            let more =
+                collect_on_learner(&self.sim, baselines, demonstrator, &mut learner, self.seed, cfg.episodes, round, self.train.gamma)?;
+            demos.episodes.extend(more.episodes);
+            report = self.clone_from(&demos, held, cfg)?;
+            on_round(round, &report);
+        }
+        report.seconds = start.elapsed().as_secs_f64();
+        Ok(report)
+    }
+
     /// Behaviour-clones the demonstrations into the networks (see the module
     /// doc); the trainer's own Adam state is left untouched (BC has its own).
     pub fn imitate(&mut self, demos: &Demos, cfg: &ImitationConfig) -> Result<ImitationReport, TrainError> {
+        self.clone_from(demos, held_out(demos.episodes.len(), cfg.held_out), cfg)
+    }
+
+    /// [`Trainer::imitate`] with the first `held` episodes held out.
+    fn clone_from(&mut self, demos: &Demos, held: usize, cfg: &ImitationConfig) -> Result<ImitationReport, TrainError> {
         let start = std::time::Instant::now();
-        // At least one held-out episode when there are two or more (and some held-out share).
-        let share = (demos.episodes.len() as f64 * cfg.held_out).round() as usize;
-        let held = if cfg.held_out > 0.0 { share.max(1) } else { 0 }.min(demos.episodes.len().saturating_sub(1));
-        let (test_eps, train_eps) = demos.episodes.split_at(held);
+        let (test_eps, train_eps) = demos.episodes.split_at(held.min(demos.episodes.len()));
         let train: Vec<&DemoStep> = train_eps.iter().flatten().collect();
         let test: Vec<&DemoStep> = test_eps.iter().flatten().collect();
         let returns: Vec<f32> = train.iter().map(|s| s.ret).collect();

@@ -41,3 +41,58 @@ fn behaviour_cloning_agrees_with_greedy_on_held_out_decisions() {
     let after = t.net.actor(&hsam_policy::ObsBatch::new(&[&steps[0].obs], t.layout(), Device::Cpu)).local_mean;
     assert!((before - after).abs().max().double_value(&[]) > 1e-3, "cloning changed the policy");
 }
+
+/// DAgger's data: driven by the demonstrator itself it is the plain
+/// demonstrations, step for step; driven by another controller it follows
+/// that controller's episode while the labels stay the demonstrator's.
+#[test]
+fn dagger_episodes_follow_the_driver_and_keep_the_demonstrators_labels() {
+    let sim = tiny();
+    let b = BaselineConfig::default();
+    let plain = imitate::collect(&sim, &b, Method::GreedyOrca, 5, 3, 0.99).unwrap();
+    let mut same = Method::GreedyOrca.build(&b);
+    let driven = imitate::collect_on_learner(&sim, &b, Method::GreedyOrca, &mut same, 5, 3, 0, 0.99).unwrap();
+    assert_eq!(plain.episodes.len(), driven.episodes.len());
+    for (p, d) in plain.episodes.iter().zip(&driven.episodes) {
+        assert_eq!(p.len(), d.len());
+        for (x, y) in p.iter().zip(d) {
+            assert!(x.obs == y.obs && x.velocity == y.velocity && x.target == y.target && x.ret == y.ret);
+        }
+    }
+
+    // RTA-ORCA drives round 1, Greedy-ORCA labels: the episodes are RTA-ORCA's own.
+    let mut rta = Method::RtaOrca.build(&b);
+    let round = imitate::collect_on_learner(&sim, &b, Method::GreedyOrca, &mut rta, 5, 3, 1, 0.99).unwrap();
+    let robots = sim.robots.count;
+    let mut differs = false;
+    for (e, steps) in round.episodes.iter().enumerate() {
+        let seed = hsam_eval::scenario_seed(hsam_eval::Split::Train, 5, imitate::DEMO_SCENARIO_OFFSET + 3 + e as u64);
+        let mut env = hsam_sim::Env::new(sim.clone(), seed).unwrap();
+        let mut ctrl = Method::RtaOrca.build(&b);
+        hsam_eval::run_episode(&mut env, &mut ctrl, seed, None).unwrap();
+        assert_eq!(steps.len(), robots * env.step_count() as usize, "episode {e}: RTA-ORCA's length");
+        let mut greedy = Method::GreedyOrca.build(&b);
+        let mut own = hsam_sim::Env::new(sim.clone(), seed).unwrap();
+        hsam_eval::run_episode(&mut own, &mut greedy, seed, None).unwrap();
+        differs |= own.step_count() != env.step_count();
+        for s in steps.iter().filter(|s| s.target.is_some()) {
+            assert!(s.obs.needs_decision && s.obs.action_mask[s.target.unwrap() as usize]);
+        }
+    }
+    assert!(differs, "RTA-ORCA's episodes are not Greedy-ORCA's, so the test can tell them apart");
+}
+
+/// `warm_start` with DAgger rounds: each round adds the clone's own episodes
+/// to the data and clones again.
+#[test]
+fn warm_start_runs_every_dagger_round_on_growing_data() {
+    let sim = tiny();
+    let train = TrainConfig { threads: 1, ..TrainConfig::default() };
+    let mut t = Trainer::new(sim, PolicyConfig::default(), train, LearnedMethod::MlpSamarl, 3, Device::Cpu).unwrap();
+    let cfg = ImitationConfig { episodes: 6, epochs: 1, dagger_rounds: 2, ..ImitationConfig::default() };
+    let mut rounds = Vec::new();
+    let report = t.warm_start(&BaselineConfig::default(), Method::GreedyOrca, &cfg, &mut |k, r| rounds.push((k, r.robot_steps))).unwrap();
+    assert_eq!(rounds.iter().map(|&(k, _)| k).collect::<Vec<_>>(), [0, 1, 2]);
+    assert!(rounds.windows(2).all(|w| w[1].1 > w[0].1), "{rounds:?}");
+    assert_eq!(report.robot_steps, rounds[2].1);
+}
