@@ -53,19 +53,18 @@ fn for_each_here_and_on_pool<T: Send>(
     items: Vec<T>,
     f: impl Fn(usize, T) -> Result<(), String> + Sync,
 ) -> Result<(), String> {
+    use std::collections::VecDeque;
     use std::sync::{Mutex, PoisonError};
     let n = items.len();
-    let items: Vec<Mutex<Option<T>>> = items.into_iter().map(|t| Mutex::new(Some(t))).collect();
-    let left = Mutex::new(0..n);
+    let left: Mutex<VecDeque<(usize, T)>> = Mutex::new(items.into_iter().enumerate().collect());
     let first_error: Mutex<Option<(usize, String)>> = Mutex::new(None);
     let work = |from_back: bool| {
         loop {
             let next = {
                 let mut left = left.lock().unwrap_or_else(PoisonError::into_inner);
-                if from_back { left.next_back() } else { left.next() }
+                if from_back { left.pop_back() } else { left.pop_front() }
             };
-            let Some(i) = next else { return };
-            let Some(item) = items.get(i).and_then(|m| m.lock().unwrap_or_else(PoisonError::into_inner).take()) else { return };
+            let Some((i, item)) = next else { return };
             if let Err(e) = f(i, item) {
                 let mut slot = first_error.lock().unwrap_or_else(PoisonError::into_inner);
                 if slot.as_ref().is_none_or(|(j, _)| i < *j) {
