@@ -66,7 +66,8 @@ pub struct TrainArgs {
     /// Seed of the run: weights, training scenarios, actions.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Environment steps to train to (overrides [train] total_steps).
+    /// Environment steps to train to (overrides [train] total_steps); 0 with
+    /// --init imitate:METHOD keeps the cloned networks as they are (no MAPPO).
     #[arg(long)]
     steps: Option<u64>,
     #[arg(long, value_enum, default_value = "cpu")]
@@ -268,11 +269,14 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 let report = t.warm_start(&baselines, demonstrator, &cfg, &mut |round, r| {
                     let what = if round == 0 { format!("imitation of {}", r.demonstrator) } else { format!("DAgger round {round}") };
                     eprintln!(
-                        "{what}: {} robot-steps, {} epochs, held-out macro agreement {}, velocity error {} m/s, critic EV {} ({:.0} s)",
+                        "{what}: {} robot-steps, {} epochs, held-out macro agreement {}, velocity error {} m/s ({} m/s on the {} of steps within {} m of someone), critic EV {} ({:.0} s)",
                         r.robot_steps,
                         r.epochs,
                         show(r.macro_agreement),
                         show(r.local_velocity_error),
+                        show(r.near_velocity_error),
+                        show(r.near_share),
+                        hsam_train::imitate::NEAR_CLEARANCE,
                         show(r.local_explained_variance),
                         r.seconds
                     );
@@ -289,9 +293,13 @@ pub fn train(a: TrainArgs) -> Result<()> {
         t.train.threads = n;
         tch::set_num_threads(n);
     }
+    // `--steps 0` after cloning: the clone alone, no MAPPO (a fresh run only).
+    let clone_only = a.steps == Some(0);
     if let Some(steps) = a.steps {
-        if steps == 0 {
-            bail!("--steps: expected at least 1 environment step, got 0");
+        if steps == 0 && !(matches!(a.init, Init::Imitate(_)) && a.resume.is_none()) {
+            bail!(
+                "--steps: expected at least 1 environment step, got 0 (0 only with --init imitate:METHOD: the cloned networks, no MAPPO)"
+            );
         }
         t.train.total_steps = steps;
     }
@@ -340,6 +348,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 write_checkpoint(&snapshot_dir(&out, t.env_steps), &meta, &weights)?;
             }
         }
+    }
+    if clone_only {
+        let (meta, tensors) = (t.checkpoint_meta(), t.tensors());
+        write_checkpoint(&out, &meta, &tensors)?;
     }
     bar.finish_and_clear();
     eprintln!("{} on {}: {} env steps, {} iterations; wrote {}", t.method.name(), t.sim.name, t.env_steps, t.iteration, out.display());

@@ -327,6 +327,35 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
         "{stdout}"
     );
 
+    // `--steps 0`: the clone alone, a checkpoint at 0 env steps that eval reads.
+    let clone = dir.path().join("clone");
+    let cl = clone.to_str().unwrap();
+    let o = hsam(&[
+        "train",
+        "--quiet",
+        "--config",
+        c,
+        "--method",
+        "mlp-samarl",
+        "--init",
+        "imitate:greedy-orca",
+        "--demos",
+        "4",
+        "--steps",
+        "0",
+        "--out",
+        cl,
+    ]);
+    let err = text(&o).1;
+    assert!(o.status.success() && err.contains("0 env steps, 0 iterations"), "{err}");
+    let meta = std::fs::read_to_string(clone.join("checkpoint.json")).unwrap();
+    assert!(meta.contains("\"env_steps\": 0") && meta.contains("\"demonstrator\": \"greedy-orca\""), "{meta}");
+    let o = hsam(&["eval", "--quiet", "--checkpoint", cl, "--split", "validation", "--episodes", "2"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let o = hsam(&["train", "--quiet", "--config", c, "--method", "mlp-samarl", "--steps", "0", "--out", r]);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("0 only with --init imitate:METHOD"), "{err}");
+
     for (args, needle) in [
         (vec!["--init", "imitate:nope"], "unknown method `nope`"),
         (vec!["--init", "warm"], "expected `scratch` or `imitate:METHOD`"),

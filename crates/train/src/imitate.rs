@@ -37,6 +37,11 @@ use crate::trainer::{TrainError, Trainer};
 /// collision returns (≈ −250 against ≈ +80) would otherwise dominate it.
 const CRITIC_HUBER: f64 = 1.0;
 
+/// Robot-steps whose clearance (surface distance to the nearest other robot
+/// or pedestrian) is below this (m) count as "near" in the held-out report:
+/// where avoidance happens.
+pub const NEAR_CLEARANCE: f64 = 1.0;
+
 /// Scenario indices of demonstrations start here (rollouts count from 0).
 pub const DEMO_SCENARIO_OFFSET: u64 = 1 << 40;
 
@@ -50,6 +55,8 @@ pub struct DemoStep {
     pub target: Option<i64>,
     /// Discounted return from this step on.
     pub ret: f32,
+    /// Surface distance to the nearest other robot or pedestrian (m; infinite when alone).
+    pub clearance: f32,
 }
 
 /// Demonstrations, grouped by episode (for a held-out split).
@@ -132,7 +139,8 @@ fn record(
                         *legal = env.may_target(i, k, &action);
                     }
                 }
-                robot_steps.push(DemoStep { obs: o, critic: c, velocity: [v.x as f32, v.y as f32], target, ret: 0.0 });
+                let clearance = clearance(&env, i) as f32;
+                robot_steps.push(DemoStep { obs: o, critic: c, velocity: [v.x as f32, v.y as f32], target, ret: 0.0, clearance });
             }
             let outcome = match driver.as_deref_mut() {
                 Some(d) => {
@@ -158,6 +166,15 @@ fn record(
         out.push(episode);
     }
     Ok(Demos { method, episodes: out })
+}
+
+/// Surface distance from robot `i` to the nearest other robot or pedestrian (m).
+fn clearance(env: &Env, i: usize) -> f64 {
+    let cfg = env.config();
+    let me = env.robots()[i].position;
+    let robots = env.robots().iter().enumerate().filter(|&(k, _)| k != i).map(|(_, r)| me.distance(r.position) - 2.0 * cfg.robots.radius);
+    let humans = env.humans().iter().map(|h| me.distance(h.position) - cfg.robots.radius - cfg.humans.radius);
+    robots.chain(humans).fold(f64::INFINITY, f64::min)
 }
 
 /// Behaviour-cloning settings (`[train.imitation]`).
@@ -232,6 +249,13 @@ pub struct ImitationReport {
     pub macro_agreement: Option<f64>,
     /// Mean |v_policy − v_demo| (m/s) on held-out robot-steps (`None` without any).
     pub local_velocity_error: Option<f64>,
+    /// The same on the held-out robot-steps within [`NEAR_CLEARANCE`] of
+    /// another robot or a pedestrian (`None` without any).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub near_velocity_error: Option<f64>,
+    /// Share of held-out robot-steps that are near (`None` without held-out steps).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub near_share: Option<f64>,
     /// Explained variance of the local critic on held-out returns (`None` when undefined).
     pub local_explained_variance: Option<f64>,
     /// Wall-clock seconds of collection and cloning.
@@ -245,8 +269,14 @@ fn held_out(episodes: usize, share: f64) -> usize {
     if share > 0.0 { n.max(1) } else { 0 }.min(episodes.saturating_sub(1))
 }
 
-/// Held-out (macro agreement, mean velocity error, local critic explained variance).
-type Agreement = (Option<f64>, Option<f64>, Option<f64>);
+/// How closely the clone follows the demonstrator on held-out steps.
+struct Agreement {
+    macro_agreement: Option<f64>,
+    velocity_error: Option<f64>,
+    near_velocity_error: Option<f64>,
+    near_share: Option<f64>,
+    explained_variance: Option<f64>,
+}
 
 impl Trainer {
     /// The imitation warm start: `cfg.episodes` demonstrations of
@@ -318,15 +348,17 @@ impl Trainer {
                 opt.step(self.train.max_grad_norm);
             }
         }
-        let (macro_agreement, local_velocity_error, local_explained_variance) = self.imitation_agreement(&test)?;
+        let a = self.imitation_agreement(&test)?;
         Ok(ImitationReport {
             demonstrator: demos.method.name().to_string(),
             episodes: demos.episodes.len(),
             robot_steps: train.len() + test.len(),
             epochs: cfg.epochs,
-            macro_agreement,
-            local_velocity_error,
-            local_explained_variance,
+            macro_agreement: a.macro_agreement,
+            local_velocity_error: a.velocity_error,
+            near_velocity_error: a.near_velocity_error,
+            near_share: a.near_share,
+            local_explained_variance: a.explained_variance,
             seconds: start.elapsed().as_secs_f64(),
         })
     }
@@ -362,9 +394,10 @@ impl Trainer {
         loss
     }
 
-    /// (macro agreement, mean velocity error, local critic explained variance) on `steps`.
+    /// Macro agreement, mean velocity error (all and near steps), local critic explained variance on `steps`.
     fn imitation_agreement(&self, steps: &[&DemoStep]) -> Result<Agreement, TrainError> {
         let (mut agree, mut decisions, mut err) = (0usize, 0usize, 0.0f64);
+        let (mut near, mut near_err) = (0usize, 0.0f64);
         let (mut values, mut rets) = (Vec::new(), Vec::new());
         for chunk in (0..steps.len()).collect::<Vec<_>>().chunks(1024) {
             let (batch, critic) = self.demo_batch(steps, chunk);
@@ -374,7 +407,12 @@ impl Trainer {
             let v: Vec<f32> = v.to_kind(Kind::Float).try_into()?;
             for (k, &i) in chunk.iter().enumerate() {
                 let s = steps[i];
-                err += f64::from(((mean[2 * k] - s.velocity[0]).powi(2) + (mean[2 * k + 1] - s.velocity[1]).powi(2)).sqrt());
+                let e = f64::from(((mean[2 * k] - s.velocity[0]).powi(2) + (mean[2 * k + 1] - s.velocity[1]).powi(2)).sqrt());
+                err += e;
+                if f64::from(s.clearance) < NEAR_CLEARANCE {
+                    near += 1;
+                    near_err += e;
+                }
                 if let Some(t) = s.target {
                     decisions += 1;
                     agree += usize::from(best[k] == t);
@@ -383,9 +421,12 @@ impl Trainer {
                 rets.push(s.ret);
             }
         }
-        let agreement = (decisions > 0).then(|| agree as f64 / decisions as f64);
-        let error = (!steps.is_empty()).then(|| err / steps.len() as f64);
-        let ev = Some(crate::ppo::explained_variance(&values, &rets)).filter(|x| x.is_finite());
-        Ok((agreement, error, ev))
+        Ok(Agreement {
+            macro_agreement: (decisions > 0).then(|| agree as f64 / decisions as f64),
+            velocity_error: (!steps.is_empty()).then(|| err / steps.len() as f64),
+            near_velocity_error: (near > 0).then(|| near_err / near as f64),
+            near_share: (!steps.is_empty()).then(|| near as f64 / steps.len() as f64),
+            explained_variance: Some(crate::ppo::explained_variance(&values, &rets)).filter(|x| x.is_finite()),
+        })
     }
 }

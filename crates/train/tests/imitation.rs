@@ -96,3 +96,37 @@ fn warm_start_runs_every_dagger_round_on_growing_data() {
     assert!(rounds.windows(2).all(|w| w[1].1 > w[0].1), "{rounds:?}");
     assert_eq!(report.robot_steps, rounds[2].1);
 }
+
+/// Each demonstration step's clearance is the surface distance to the
+/// nearest robot or pedestrian of the current frame, as the observation
+/// shows it (positions relative to the robot, radius in column 4).
+#[test]
+fn clearance_is_the_nearest_surface_distance_in_the_current_frame() {
+    let sim = tiny();
+    let layout = hsam_sim::obs::ObsLayout::new(&sim);
+    let demos = imitate::collect(&sim, &BaselineConfig::default(), Method::GreedyOrca, 7, 5, 0.99).unwrap();
+    let (rw, hw) = (layout.robot_features(), hsam_sim::obs::HUMAN_FEATURES);
+    let current = layout.history - 1;
+    let (mut checked, mut near) = (0, 0);
+    for s in demos.episodes.iter().flatten() {
+        let o = &s.obs;
+        let row = |v: &[f32], w: usize, k: usize| v[k * w..k * w + 5].to_vec();
+        let me = row(&o.robots, rw, current * layout.robot_capacity);
+        let surface = |x: &[f32]| f64::from(x[0].hypot(x[1]) - x[4] - me[4]);
+        let robots = (1..layout.robot_capacity)
+            .filter(|&k| o.robot_mask[current * layout.robot_capacity + k])
+            .map(|k| surface(&row(&o.robots, rw, current * layout.robot_capacity + k)));
+        let humans = (0..layout.human_capacity)
+            .filter(|&k| o.human_mask[current * layout.human_capacity + k])
+            .map(|k| surface(&row(&o.humans, hw, current * layout.human_capacity + k)));
+        let seen = robots.chain(humans).fold(f64::INFINITY, f64::min);
+        if seen.is_finite() {
+            assert!((seen - f64::from(s.clearance)).abs() < 1e-3, "observed {seen} m, recorded {} m", s.clearance);
+            checked += 1;
+        } else {
+            assert!(f64::from(s.clearance) > sim.robots.sensor_range - 2.0 * sim.robots.radius.max(sim.humans.radius));
+        }
+        near += usize::from(f64::from(s.clearance) < imitate::NEAR_CLEARANCE);
+    }
+    assert!(checked > 100 && near > 0, "{checked} steps checked, {near} near");
+}
