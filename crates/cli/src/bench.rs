@@ -225,6 +225,13 @@ struct TrainBench {
     validation_ms: f64,
     infer_ms: f64,
     infer_batch: usize,
+    /// Matrix-product GFLOP of one update (forward + backward; `hsam_policy::profile::flops`).
+    update_gflop: f64,
+    /// Their rate over the update's wall time.
+    update_gflop_per_s: f64,
+    /// A 1024 × 1024 fp32 matrix product's GFLOP/s on the same device and threads, measured
+    /// just before this record: the roofline the update's rate compares with.
+    gemm_gflop_per_s: f64,
     /// Stage → ms per iteration (with `--profile`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     profile: Vec<(&'static str, f64)>,
@@ -272,9 +279,9 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
     };
     if !a.json {
         println!(
-            "| device | method | variant | env-steps/s (whole loop) | rollout ms | update ms | validation ms | inference ms (batch) |"
+            "| device | method | variant | env-steps/s (whole loop) | rollout ms | update ms | validation ms | inference ms (batch) | update GFLOP/s (GFLOP) | 1024² GEMM GFLOP/s | update / GEMM |"
         );
-        println!("|---|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|---|---|---|");
     }
     let mut profiles = Vec::new();
     for &device in &devices {
@@ -291,7 +298,7 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
                     println!("{}", serde_json::to_string(&r)?);
                 } else {
                     println!(
-                        "| {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.2} ({}) |",
+                        "| {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.2} ({}) | {:.1} ({:.0}) | {:.1} | {:.0} % |",
                         r.device,
                         r.method,
                         r.variant,
@@ -300,7 +307,11 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
                         r.update_ms,
                         r.validation_ms,
                         r.infer_ms,
-                        r.infer_batch
+                        r.infer_batch,
+                        r.update_gflop_per_s,
+                        r.update_gflop,
+                        r.gemm_gflop_per_s,
+                        100.0 * r.update_gflop_per_s / r.gemm_gflop_per_s
                     );
                 }
                 profiles.push(r);
@@ -340,7 +351,9 @@ fn time_training(
     if a.profile {
         t.laps = hsam_policy::Laps::enabled(device);
     }
-    let (mut steps, mut roll, mut upd, mut other) = (0.0, 0.0, 0.0, 0.0);
+    hsam_policy::profile::flops::enable();
+    let gemm_gflop_per_s = gemm_rate(device);
+    let (mut steps, mut roll, mut upd, mut other, mut flop) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for _ in 0..a.iterations {
         let start = Instant::now();
         let s = t.iterate()?;
@@ -348,6 +361,7 @@ fn time_training(
         steps += (exp.train.num_envs * exp.train.num_steps) as f64;
         roll += s.rollout_s;
         upd += s.update_s;
+        flop += s.update_flop as f64;
         other += whole - s.rollout_s - s.update_s;
     }
     // Validation as `hsam train` runs it: every `validate_every` iterations.
@@ -393,6 +407,33 @@ fn time_training(
         validation_ms: 1e3 * validation,
         infer_ms: 1e3 * start.elapsed().as_secs_f64() / f64::from(calls),
         infer_batch: batch_n,
+        update_gflop: 1e-9 * flop / n,
+        update_gflop_per_s: 1e-9 * flop / upd,
+        gemm_gflop_per_s,
         profile,
     })
+}
+
+/// GFLOP/s of a 1024 × 1024 fp32 matrix product on `device` at libtorch's
+/// current thread count: the best of 20 timed products after 3 warm-up ones.
+fn gemm_rate(device: tch::Device) -> f64 {
+    let n = 1024;
+    let opts = (tch::Kind::Float, device);
+    let (a, b) = (tch::Tensor::ones([n, n], opts), tch::Tensor::ones([n, n], opts));
+    let sync = || {
+        if let tch::Device::Cuda(i) = device {
+            tch::Cuda::synchronize(i as i64);
+        }
+    };
+    let mut best = f64::INFINITY;
+    for k in 0..23 {
+        sync();
+        let start = Instant::now();
+        let _c = a.matmul(&b);
+        sync();
+        if k >= 3 {
+            best = best.min(start.elapsed().as_secs_f64());
+        }
+    }
+    2.0 * (n as f64).powi(3) / best * 1e-9
 }

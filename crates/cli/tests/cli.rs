@@ -430,9 +430,12 @@ fn smoke_bench_train_variants_and_profile() {
     let rows: Vec<serde_json::Value> = stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     let variants: Vec<&str> = rows.iter().map(|r| r["variant"].as_str().unwrap()).collect();
     assert_eq!(variants, ["paper-literal", "+packed-slots", "+static-pois", "+one-step-gradient"]);
+    // The one-step gradient back-propagates one diffusion iteration instead of all: fewer FLOPs.
+    let gflop: Vec<f64> = rows.iter().map(|r| r["update_gflop"].as_f64().unwrap()).collect();
+    assert!(gflop[3] < gflop[2], "update GFLOP per variant {gflop:?}");
     for r in &rows {
         assert_eq!((r["method"].as_str(), r["device"].as_str()), (Some("hyper-samarl"), Some("cpu")));
-        for k in ["env_steps_per_s", "update_ms", "rollout_ms", "infer_ms"] {
+        for k in ["env_steps_per_s", "update_ms", "rollout_ms", "infer_ms", "update_gflop", "update_gflop_per_s", "gemm_gflop_per_s"] {
             assert!(r[k].as_f64().unwrap() > 0.0, "{k}: {r}");
         }
         let stages: Vec<&str> = r["profile"].as_array().unwrap().iter().map(|s| s[0].as_str().unwrap()).collect();

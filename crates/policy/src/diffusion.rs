@@ -27,7 +27,7 @@ use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
 use crate::config::{DiffusionConfig, DiffusionGradient};
-use crate::encoder::linear;
+use crate::encoder::{counted_linear, linear};
 use crate::hypergraph::Hypergraph;
 
 const EPS: f64 = 1e-6;
@@ -44,7 +44,8 @@ impl PositiveMlp {
         Self { l1: linear(vs / "l1", d, d, 2f64.sqrt()), l2: linear(vs / "l2", d, d, 1.0) }
     }
     fn forward(&self, x: &Tensor) -> Tensor {
-        self.l2.forward(&self.l1.forward(x).relu()).softplus()
+        let h = counted_linear(&self.l1, self.l1.forward(x)).relu();
+        counted_linear(&self.l2, self.l2.forward(&h)).softplus()
     }
 }
 
@@ -77,7 +78,9 @@ impl Diffusion {
     fn p_mean(&self, ops: &Operators, g: &Tensor) -> Tensor {
         let p = self.cfg.p;
         let rho = (g * &ops.dv_inv_sqrt).clamp_min(0.0).pow_tensor_scalar(p);
-        let x = ops.ht.matmul(&rho) * &ops.de_inv;
+        let x = ops.ht.matmul(&rho);
+        crate::profile::flops::product(&x, ops.ht.size()[2]);
+        let x = x * &ops.de_inv;
         // The derivative of x^{1/p} is infinite at 0: clamp below at 1e-12,
         // where the gradient is then 0 (the value error is at most 1e-12^{1/p}).
         x.clamp_min(1e-12).pow_tensor_scalar(1.0 / p) * &ops.live
@@ -93,7 +96,9 @@ impl Diffusion {
     /// p-mean gives the per-hyperedge features, summed back to the vertices.
     fn map_of_mean(&self, ops: &Operators, mu: &Tensor) -> Tensor {
         let edges = self.sigma.forward(mu) * &ops.live;
-        self.eta.forward(&(ops.hw.matmul(&edges) * &ops.dv_inv_sqrt)) * &ops.valid
+        let to_vertices = ops.hw.matmul(&edges);
+        crate::profile::flops::product(&to_vertices, ops.hw.size()[2]);
+        self.eta.forward(&(to_vertices * &ops.dv_inv_sqrt)) * &ops.valid
     }
 
     /// φ(G) `[B, 1, 1]`.

@@ -48,14 +48,21 @@ impl Dense {
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        match self.precision {
+        let out = match self.precision {
             Precision::Fp32 => self.lin.forward(x),
             Precision::Bf16 => {
                 let b = self.lin.bs.as_ref().map(|b| b.to_kind(Kind::BFloat16));
                 x.to_kind(Kind::BFloat16).linear(&self.lin.ws.to_kind(Kind::BFloat16), b.as_ref()).to_kind(Kind::Float)
             }
-        }
+        };
+        counted_linear(&self.lin, out)
     }
+}
+
+/// `out` of `lin`, its product counted ([`crate::profile::flops`]).
+pub fn counted_linear(lin: &nn::Linear, out: Tensor) -> Tensor {
+    crate::profile::flops::product(&out, lin.ws.size()[1]);
+    out
 }
 
 /// `x` `[.., L, d]` with the rows of invalid entities (`valid` `[.., L]`) zeroed.
@@ -153,6 +160,7 @@ impl MultiHead {
         let q = self.split(self.q.forward(query));
         let bias = Self::key_bias(key_valid, q.kind());
         let a = Tensor::scaled_dot_product_attention(&q, &kv.k, &kv.v, Some(bias), 0.0, false, None, false);
+        crate::profile::flops::attention(&q, kv.k.size()[2], &a);
         self.o.forward(&a.transpose(1, 2).reshape([b, lq, d]))
     }
 

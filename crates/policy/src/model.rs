@@ -23,7 +23,7 @@ use tch::{Device, Kind, Tensor};
 use crate::batch::{ObsBatch, Packed};
 use crate::config::{EntitySlots, LearnedMethod, PolicyConfig};
 use crate::diffusion::Diffusion;
-use crate::encoder::{SpatialTemporal, linear};
+use crate::encoder::{SpatialTemporal, counted_linear, linear};
 use crate::features::{self, HUMAN_WIDTH, InputScales, LOCAL_FEATURES, POI_WIDTH};
 use crate::hypergraph;
 use crate::profile::Laps;
@@ -57,7 +57,9 @@ impl Mlp {
         }
     }
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        self.out.forward(&self.l2.forward(&self.l1.forward(x).tanh()).tanh())
+        let h = counted_linear(&self.l1, self.l1.forward(x)).tanh();
+        let h = counted_linear(&self.l2, self.l2.forward(&h)).tanh();
+        counted_linear(&self.out, self.out.forward(&h))
     }
 
     /// Share of first-layer units in tanh's flat part (|pre-activation| > 2,
@@ -238,7 +240,11 @@ impl ActorCritic {
                 Features { ego: both.select(1, 0), pois: both.narrow(1, r + m, p), iterations: out.iterations }
             }
             Encoder::Mlp { mlp, poi_proj } => {
-                let f = Features { ego: mlp.forward(&mlp_input(batch, x)).tanh(), pois: poi_proj.forward(&x.pois), iterations: 0 };
+                let f = Features {
+                    ego: mlp.forward(&mlp_input(batch, x)).tanh(),
+                    pois: counted_linear(poi_proj, poi_proj.forward(&x.pois)),
+                    iterations: 0,
+                };
                 laps.lap("encoder");
                 f
             }

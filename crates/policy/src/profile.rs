@@ -2,6 +2,10 @@
 //! disabled `Laps` costs one branch per lap. libtorch's CPU ops return when
 //! their work is done, so a lap measures the stage itself; on a GPU each
 //! lap first waits for the device (which also slows the profiled run).
+//!
+//! [`flops`]: a count of the matrix products' floating-point operations
+//! (dense layers, attention, the diffusion's incidence products), the
+//! usual measure of a model's arithmetic; element-wise work is not counted.
 
 use std::time::Instant;
 
@@ -57,6 +61,54 @@ impl Laps {
     }
 }
 
+/// Counting of matrix-product FLOPs on the calling thread, off unless
+/// [`flops::enable`] is called there (`hsam bench train`; the trainer runs
+/// its update on one thread, libtorch's own threads never call back): a
+/// disabled count costs one thread-local read per product. A product whose
+/// output takes part in autograd counts three times its forward FLOPs
+/// (forward, and the two products of its backward: input and weight
+/// gradients).
+pub mod flops {
+    use std::cell::Cell;
+
+    use tch::Tensor;
+
+    thread_local! {
+        static ENABLED: Cell<bool> = const { Cell::new(false) };
+        static COUNT: Cell<u64> = const { Cell::new(0) };
+    }
+
+    /// Starts counting on this thread.
+    pub fn enable() {
+        ENABLED.with(|e| e.set(true));
+    }
+
+    /// FLOPs counted so far on this thread (0 while disabled).
+    pub fn total() -> u64 {
+        COUNT.with(Cell::get)
+    }
+
+    fn add(forward: f64, out: &Tensor) {
+        let times = if out.requires_grad() { 3.0 } else { 1.0 };
+        COUNT.with(|c| c.set(c.get() + (forward * times) as u64));
+    }
+
+    /// A product `out = a · b` whose contraction has length `k`: 2·|out|·k.
+    pub fn product(out: &Tensor, k: i64) {
+        if ENABLED.with(Cell::get) {
+            add(2.0 * out.numel() as f64 * k as f64, out);
+        }
+    }
+
+    /// Attention of queries `q` `[.., Lq, dh]` over `keys` keys into `out`:
+    /// the scores and the weighted sum, 2·|q|·keys each.
+    pub fn attention(q: &Tensor, keys: i64, out: &Tensor) {
+        if ENABLED.with(Cell::get) {
+            add(4.0 * q.numel() as f64 * keys as f64, out);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -75,5 +127,23 @@ mod tests {
         on.lap("a");
         assert_eq!(on.totals.iter().map(|(s, _)| *s).collect::<Vec<_>>(), ["a", "b"]);
         assert!(on.totals[0].1 >= 0.002);
+    }
+
+    #[test]
+    fn flops_count_products_and_triple_those_in_autograd() {
+        use tch::{Kind, Tensor};
+        let before = flops::total();
+        let a = Tensor::ones([4, 3], (Kind::Float, tch::Device::Cpu));
+        let w = Tensor::ones([3, 5], (Kind::Float, tch::Device::Cpu));
+        flops::product(&a.matmul(&w), 3);
+        assert_eq!(flops::total(), before, "disabled: nothing counted");
+        flops::enable();
+        let start = flops::total();
+        flops::product(&a.matmul(&w), 3);
+        assert_eq!(flops::total() - start, 2 * 4 * 5 * 3);
+        let wg = w.set_requires_grad(true);
+        let start = flops::total();
+        flops::product(&a.matmul(&wg), 3);
+        assert_eq!(flops::total() - start, 3 * 2 * 4 * 5 * 3);
     }
 }

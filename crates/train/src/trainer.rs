@@ -112,6 +112,10 @@ pub struct IterationStats {
     pub sps: f64,
     pub rollout_s: f64,
     pub update_s: f64,
+    /// Matrix-product FLOPs of the update, when counting is enabled on this
+    /// thread (`hsam_policy::profile::flops`; `hsam bench train`), else 0.
+    #[serde(default)]
+    pub update_flop: u64,
 }
 
 /// Everything about a run that is not a tensor (saved as JSON beside the weights).
@@ -241,9 +245,10 @@ impl Trainer {
         // 2.–3. Advantages and returns (update.rs).
         let batch = self.advantages()?;
         // 4. PPO update (update.rs).
-        let update_start = Instant::now();
+        let (update_start, flop_start) = (Instant::now(), hsam_policy::profile::flops::total());
         let (local, macro_level) = self.update(&batch)?;
         let update_s = update_start.elapsed().as_secs_f64();
+        let update_flop = hsam_policy::profile::flops::total() - flop_start;
         let local_std = tch::no_grad(|| self.net.actor_log_std().exp().mean(Kind::Float).double_value(&[]));
         let steps = (self.train.num_envs * self.train.num_steps) as f64;
         Ok(IterationStats {
@@ -263,6 +268,7 @@ impl Trainer {
             sps: steps / start.elapsed().as_secs_f64(),
             rollout_s,
             update_s,
+            update_flop,
         })
     }
 
