@@ -233,6 +233,16 @@ pub fn validate(t: &Trainer, episodes: usize) -> Result<Summary> {
 
 pub fn train(a: TrainArgs) -> Result<()> {
     let device = a.device.device()?;
+    // Flags are checked before any work (a warm start can take an hour).
+    if a.threads.is_some_and(|n| n < 1) {
+        bail!("--threads: expected at least 1, got {}", a.threads.unwrap_or(0));
+    }
+    if a.steps == Some(0) && !(matches!(a.init, Init::Imitate(_)) && a.resume.is_none()) {
+        bail!("--steps: expected at least 1 environment step, got 0 (0 only with --init imitate:METHOD: the cloned networks, no MAPPO)");
+    }
+    if a.demos == Some(0) {
+        bail!("--demos: expected at least 1 episode, got 0");
+    }
     // One writer per run directory, from before the (possibly long) warm start on.
     let _lock = a.resume.as_ref().or(a.out.as_ref()).map(|dir| RunLock::acquire(dir)).transpose()?;
     let (mut t, out) = match &a.resume {
@@ -251,14 +261,15 @@ pub fn train(a: TrainArgs) -> Result<()> {
             let (Some(config), Some(method), Some(out)) = (&a.config, a.method, &a.out) else {
                 bail!("--config, --method and --out are required without --resume");
             };
-            let exp = Experiment::load(config)?;
+            let mut exp = Experiment::load(config)?;
+            // --threads from the start: the warm start runs at it too.
+            if let Some(n) = a.threads {
+                exp.train.threads = n;
+            }
             let baselines = exp.baselines.clone();
             let mut t = Trainer::new(exp.sim, exp.policy, exp.train, method, a.seed, device)?;
             if let Init::Imitate(demonstrator) = a.init {
                 if let Some(n) = a.demos {
-                    if n == 0 {
-                        bail!("--demos: expected at least 1 episode, got 0");
-                    }
                     t.train.imitation.episodes = n;
                 }
                 let cfg = t.train.imitation.clone();
@@ -287,21 +298,21 @@ pub fn train(a: TrainArgs) -> Result<()> {
         }
     };
     if let Some(n) = a.threads {
-        if n < 1 {
-            bail!("--threads: expected at least 1, got {n}");
-        }
         t.train.threads = n;
         tch::set_num_threads(n);
     }
-    // `--steps 0` after cloning: the clone alone, no MAPPO (a fresh run only).
-    let clone_only = a.steps == Some(0);
     if let Some(steps) = a.steps {
-        if steps == 0 && !(matches!(a.init, Init::Imitate(_)) && a.resume.is_none()) {
-            bail!(
-                "--steps: expected at least 1 environment step, got 0 (0 only with --init imitate:METHOD: the cloned networks, no MAPPO)"
-            );
-        }
         t.train.total_steps = steps;
+    }
+    if t.iteration == 0 && t.imitation.is_some() && a.resume.is_none() {
+        // The clone is saved at once (a kill during MAPPO's first iterations keeps the
+        // warm start); with `--steps 0` it is the run's result.
+        let (meta, tensors) = (t.checkpoint_meta(), t.tensors());
+        write_checkpoint(&out, &meta, &tensors)?;
+        if a.snapshots {
+            let (meta, weights) = policy_only(meta, tensors);
+            write_checkpoint(&snapshot_dir(&out, 0), &meta, &weights)?;
+        }
     }
     let log_path = out.join("train_log.csv");
     let mut rows = read_log(&log_path, t.iteration)?;
@@ -348,10 +359,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 write_checkpoint(&snapshot_dir(&out, t.env_steps), &meta, &weights)?;
             }
         }
-    }
-    if clone_only {
-        let (meta, tensors) = (t.checkpoint_meta(), t.tensors());
-        write_checkpoint(&out, &meta, &tensors)?;
     }
     bar.finish_and_clear();
     eprintln!("{} on {}: {} env steps, {} iterations; wrote {}", t.method.name(), t.sim.name, t.env_steps, t.iteration, out.display());

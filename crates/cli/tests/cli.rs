@@ -355,6 +355,30 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     let o = hsam(&["train", "--quiet", "--config", c, "--method", "mlp-samarl", "--steps", "0", "--out", r]);
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("0 only with --init imitate:METHOD"), "{err}");
+    // A warm-started run saves its clone before MAPPO: resuming the clone-only run equals training on at once.
+    let o = hsam(&["train", "--quiet", "--resume", cl, "--steps", "32"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let direct = dir.path().join("direct");
+    let d = direct.to_str().unwrap();
+    let o = hsam(&[
+        "train",
+        "--quiet",
+        "--config",
+        c,
+        "--method",
+        "mlp-samarl",
+        "--init",
+        "imitate:greedy-orca",
+        "--demos",
+        "4",
+        "--steps",
+        "32",
+        "--out",
+        d,
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let weights = |p: &std::path::Path| std::fs::read(p.join("checkpoint.safetensors")).unwrap();
+    assert!(weights(&clone) == weights(&direct), "resumed clone and uninterrupted run differ");
 
     for (args, needle) in [
         (vec!["--init", "imitate:nope"], "unknown method `nope`"),
