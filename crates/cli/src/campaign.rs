@@ -230,46 +230,65 @@ fn spawn(run: &Run, args: &[String]) -> Result<Child> {
         .with_context(|| format!("cannot start hsam train for run {:?}", run.name))
 }
 
-pub fn campaign(a: CampaignArgs) -> Result<()> {
-    let plan = Plan::load(&a.plan)?;
-    let mut todo: Vec<(&Run, Vec<String>)> = Vec::new();
-    // Runs that another process is training now take job slots too.
+/// How often a running campaign looks at the plan and the runs again even
+/// when none of its own runs ended (a run trained elsewhere may have stopped).
+const RELOAD_EVERY: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// The runs of `plan` to start now, in plan order, with their `hsam train`
+/// arguments: unfinished, not `busy` here (running or failed in this
+/// process), not being trained by another process; as many as the slots
+/// that neither this process's `running` runs nor other processes take.
+fn to_start(plan: &Plan, busy: &[String], running: usize) -> Result<Vec<(Run, Vec<String>)>> {
+    let mut ready = Vec::new();
     let mut elsewhere = 0;
     for run in &plan.runs {
+        if busy.contains(&run.name) {
+            continue;
+        }
+        if let Some(args) = train_args(run, state(run)?) {
+            match lock_holder(&run.dir) {
+                Some(_) => elsewhere += 1,
+                None => ready.push((run.clone(), args)),
+            }
+        }
+    }
+    ready.truncate(plan.jobs.saturating_sub(elsewhere + running));
+    Ok(ready)
+}
+
+pub fn campaign(a: CampaignArgs) -> Result<()> {
+    let mut plan = Plan::load(&a.plan)?;
+    for run in &plan.runs {
         let st = state(run)?;
-        let args = train_args(run, st);
-        let action = match (&args, lock_holder(&run.dir)) {
+        let action = match (train_args(run, st), lock_holder(&run.dir)) {
             (None, _) => "nothing".to_string(),
-            (Some(_), Some(pid)) => {
-                elsewhere += 1;
-                format!("none: being trained by another process (pid {pid})")
-            }
-            (Some(args), None) => {
-                todo.push((run, args.clone()));
-                format!("hsam {}", args.join(" "))
-            }
+            (Some(_), Some(pid)) => format!("none: being trained by another process (pid {pid})"),
+            (Some(args), None) => format!("hsam {}", args.join(" ")),
         };
         println!("{:<44} {:<28} {action}", run.name, describe(st, run.steps));
     }
-    let jobs = plan.jobs.saturating_sub(elsewhere);
-    if a.dry_run || todo.is_empty() {
+    if a.dry_run {
         return Ok(());
     }
-    if jobs == 0 {
-        eprintln!("all {} job slots are taken by runs trained elsewhere; start again when they stop", plan.jobs);
-        return Ok(());
-    }
-    let mut queue = todo.into_iter();
-    let mut live: Vec<(&Run, Child)> = Vec::new();
+    // The plan is read again whenever one of this process's runs ends (and every
+    // RELOAD_EVERY): edits to it (order, budgets, new runs) take effect at the next free slot.
+    let mut live: Vec<(Run, Child)> = Vec::new();
     let mut failed: Vec<String> = Vec::new();
+    let mut reload = true;
+    let mut last_reload = std::time::Instant::now();
     loop {
-        while live.len() < jobs {
-            let Some((run, args)) = queue.next() else { break };
-            eprintln!("start {} (output: {})", run.name, run.dir.join("train.out").display());
-            live.push((run, spawn(run, &args)?));
-        }
-        if live.is_empty() {
-            break;
+        if reload {
+            let busy: Vec<String> = live.iter().map(|(r, _)| r.name.clone()).chain(failed.iter().cloned()).collect();
+            for (run, args) in to_start(&plan, &busy, live.len())? {
+                eprintln!("start {} (output: {})", run.name, run.dir.join("train.out").display());
+                let child = spawn(&run, &args)?;
+                live.push((run, child));
+            }
+            if live.is_empty() {
+                eprintln!("nothing to start: every run of the plan is done, failed here, or trained by another process");
+                break;
+            }
+            (reload, last_reload) = (false, std::time::Instant::now());
         }
         std::thread::sleep(std::time::Duration::from_secs(1));
         let mut k = 0;
@@ -285,7 +304,15 @@ pub fn campaign(a: CampaignArgs) -> Result<()> {
                         eprintln!("failed {} ({status}); see {}", run.name, run.dir.join("train.out").display());
                         failed.push(run.name.clone());
                     }
+                    reload = true;
                 }
+            }
+        }
+        reload |= last_reload.elapsed() >= RELOAD_EVERY;
+        if reload {
+            match Plan::load(&a.plan) {
+                Ok(p) => plan = p,
+                Err(e) => eprintln!("{e:#}; going on with the plan as it was"),
             }
         }
     }
@@ -366,5 +393,28 @@ mod tests {
         assert_eq!(kept, "train --resume /x/runs/a --snapshots --steps 1000 --threads 1 --quiet");
         let dir = tempfile::tempdir().unwrap();
         assert_eq!(state(&Run { dir: dir.path().join("none"), ..run }).unwrap(), State::Fresh);
+    }
+
+    #[test]
+    fn free_slots_go_to_the_first_unfinished_runs_not_busy_here_nor_elsewhere() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "c.toml", hsam_eval::SHIPPED_CONFIGS[3].1);
+        let runs: String = ["a", "b", "c", "d"]
+            .iter()
+            .map(|n| format!("[[run]]\nname = \"{n}\"\nconfig = \"c.toml\"\nmethod = \"mlp-samarl\"\nseed = 1\nsteps = 100\n"))
+            .collect();
+        let plan = Plan::load(&write(dir.path(), "p.toml", &format!("out = \"runs\"\njobs = 2\n{runs}"))).unwrap();
+        let names = |v: Vec<(Run, Vec<String>)>| v.into_iter().map(|(r, _)| r.name).collect::<Vec<_>>();
+        assert_eq!(names(to_start(&plan, &[], 0).unwrap()), ["a", "b"]);
+        // "a" runs here: one slot left, for the next run.
+        assert_eq!(names(to_start(&plan, &["a".into()], 1).unwrap()), ["b"]);
+        // "b" is trained by another (live) process: it takes a slot and is skipped.
+        std::fs::create_dir_all(dir.path().join("runs/b")).unwrap();
+        std::fs::write(dir.path().join("runs/b/train.lock"), std::process::id().to_string()).unwrap();
+        assert_eq!(names(to_start(&plan, &["a".into()], 1).unwrap()), Vec::<String>::new());
+        assert_eq!(names(to_start(&plan, &["a".into()], 0).unwrap()), ["c"]);
+        // "a" failed here (busy, not running): three slots, one taken elsewhere, go to "c" and "d".
+        let three = Plan { jobs: 3, ..plan };
+        assert_eq!(names(to_start(&three, &["a".into()], 0).unwrap()), ["c", "d"]);
     }
 }
