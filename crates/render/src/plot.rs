@@ -1,5 +1,6 @@
 //! Learning curves: one line per method (the mean over its runs) with a band
-//! (min to max over runs), as PNG bytes and as an SVG string.
+//! (min to max over runs) where every run has a point, each run that goes on
+//! past the others as its own thinner line; as PNG bytes and as an SVG string.
 
 use plotters::prelude::*;
 
@@ -48,6 +49,21 @@ fn band(c: &Curve) -> Vec<(f64, f64, f64, f64)> {
         .collect()
 }
 
+/// The finite points of each run past the steps all runs of `c` share
+/// (from the last shared point on, so the line joins the band's end); none
+/// for a single run.
+fn tails(c: &Curve) -> Vec<Vec<(f64, f64)>> {
+    let len = c.runs.iter().map(Vec::len).min().unwrap_or(0);
+    if c.runs.len() < 2 {
+        return Vec::new();
+    }
+    c.runs
+        .iter()
+        .filter(|r| r.len() > len)
+        .map(|r| r[len.saturating_sub(1)..].iter().copied().filter(|p| p.1.is_finite()).collect())
+        .collect()
+}
+
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
     curves: &[Curve],
@@ -58,9 +74,11 @@ where
     DB::ErrorType: 'static,
 {
     let bands: Vec<Vec<(f64, f64, f64, f64)>> = curves.iter().map(band).collect();
-    let pts = bands.iter().flatten();
+    let tails: Vec<Vec<Vec<(f64, f64)>>> = curves.iter().map(tails).collect();
+    let tail_pts = tails.iter().flatten().flatten().map(|&(x, y)| (x, y, y, y));
+    let pts = bands.iter().flatten().map(|&(x, _, lo, hi)| (x, lo, lo, hi)).chain(tail_pts);
     let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-    for &(x, _, lo, hi) in pts {
+    for (x, _, lo, hi) in pts {
         x0 = x0.min(x);
         x1 = x1.max(x);
         y0 = y0.min(lo);
@@ -94,6 +112,9 @@ where
             .map_err(|x| e(&x))?
             .label(format!("{} ({} run{})", c.label, c.runs.len(), if c.runs.len() == 1 { "" } else { "s" }))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+        for tail in &tails[k] {
+            chart.draw_series(LineSeries::new(tail.iter().copied(), color.mix(0.8).stroke_width(1))).map_err(|x| e(&x))?;
+        }
     }
     chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|x| e(&x))?;
     root.present().map_err(|x| e(&x))?;
@@ -165,6 +186,14 @@ mod tests {
     fn band_is_mean_min_max_over_runs() {
         let c = Curve { label: "m".into(), runs: vec![vec![(0.0, 1.0), (10.0, 3.0)], vec![(0.0, 3.0), (10.0, 5.0), (20.0, 9.0)]] };
         assert_eq!(band(&c), vec![(0.0, 2.0, 1.0, 3.0), (10.0, 4.0, 3.0, 5.0)]);
+    }
+
+    #[test]
+    fn runs_past_the_shared_steps_are_drawn_alone_from_the_last_shared_point() {
+        let c = Curve { label: "m".into(), runs: vec![vec![(0.0, 1.0), (10.0, 3.0)], vec![(0.0, 3.0), (10.0, 5.0), (20.0, 9.0)]] };
+        assert_eq!(tails(&c), vec![vec![(10.0, 5.0), (20.0, 9.0)]]);
+        let one = Curve { label: "m".into(), runs: vec![vec![(0.0, 1.0), (10.0, 3.0)]] };
+        assert!(tails(&one).is_empty(), "a single run is its own mean line");
     }
 
     #[test]
