@@ -330,22 +330,26 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     // `--steps 0`: the clone alone, a checkpoint at 0 env steps that eval reads.
     let clone = dir.path().join("clone");
     let cl = clone.to_str().unwrap();
-    let o = hsam(&[
-        "train",
-        "--quiet",
-        "--config",
-        c,
-        "--method",
-        "mlp-samarl",
-        "--init",
-        "imitate:greedy-orca",
-        "--demos",
-        "4",
-        "--steps",
-        "0",
-        "--out",
-        cl,
-    ]);
+    // MLP-SAMARL cloned from 4 Greedy-ORCA episodes, then `steps` env steps of MAPPO, into `out`.
+    let warm = |steps: &str, out: &str| {
+        hsam(&[
+            "train",
+            "--quiet",
+            "--config",
+            c,
+            "--method",
+            "mlp-samarl",
+            "--init",
+            "imitate:greedy-orca",
+            "--demos",
+            "4",
+            "--steps",
+            steps,
+            "--out",
+            out,
+        ])
+    };
+    let o = warm("0", cl);
     let err = text(&o).1;
     assert!(o.status.success() && err.contains("0 env steps, 0 iterations"), "{err}");
     let meta = std::fs::read_to_string(clone.join("checkpoint.json")).unwrap();
@@ -360,22 +364,7 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     assert!(o.status.success(), "{}", text(&o).1);
     let direct = dir.path().join("direct");
     let d = direct.to_str().unwrap();
-    let o = hsam(&[
-        "train",
-        "--quiet",
-        "--config",
-        c,
-        "--method",
-        "mlp-samarl",
-        "--init",
-        "imitate:greedy-orca",
-        "--demos",
-        "4",
-        "--steps",
-        "32",
-        "--out",
-        d,
-    ]);
+    let o = warm("32", d);
     assert!(o.status.success(), "{}", text(&o).1);
     let weights = |p: &std::path::Path| std::fs::read(p.join("checkpoint.safetensors")).unwrap();
     assert!(weights(&clone) == weights(&direct), "resumed clone and uninterrupted run differ");
@@ -488,13 +477,14 @@ fn smoke_reproduce_writes_table_and_figure_and_refuses_wrong_checkpoints() {
     }
     // The paper's values beside ours; learned rows without a shipped checkpoint say so.
     assert!(stdout.contains("(93)") && stdout.contains("(82)"), "{stdout}");
-    assert!(stdout.contains("no checkpoint (95)"), "{stdout}");
     assert!(stdout.contains("`checkpoints/3r5h10p/mlp-samarl`") && stdout.contains("1,003,520 env steps"), "{stdout}");
-    let shipped = hsam_eval::paper::CONFIGS
+    let (shipped, missing): (Vec<_>, Vec<_>) = hsam_eval::paper::CONFIGS
         .iter()
         .flat_map(|c| hsam_policy::LearnedMethod::ALL.map(|m| root().join("checkpoints").join(c).join(m.name())))
-        .filter(|d| d.exists())
-        .count();
+        .partition(|d| d.exists());
+    let shipped = shipped.len();
+    // Each learned cell without a shipped checkpoint says so, in the AS and in the SS column.
+    assert_eq!(stdout.matches("no checkpoint (").count(), 2 * missing.len(), "{missing:?}\n{stdout}");
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 3 * hsam_baselines::Method::ALL.len() + shipped, "{csv}");
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
