@@ -247,12 +247,15 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let _lock = a.resume.as_ref().or(a.out.as_ref()).map(|dir| RunLock::acquire(dir)).transpose()?;
     let (mut t, out) = match &a.resume {
         Some(dir) => {
-            let (meta, tensors) = read_checkpoint(dir)?;
+            let (mut meta, tensors) = read_checkpoint(dir)?;
             if !tensors.iter().any(|(n, _)| !n.starts_with(hsam_train::MODEL_PREFIX)) {
                 bail!(
                     "{}: a policy exported for shipping (weights only, `hsam export`): it can be evaluated and rendered, not resumed",
                     dir.display()
                 );
+            }
+            if let Some(n) = a.threads {
+                meta.train.threads = n;
             }
             let t = Trainer::resume(&meta, &tensors, device).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
             (t, dir.clone())
@@ -262,7 +265,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 bail!("--config, --method and --out are required without --resume");
             };
             let mut exp = Experiment::load(config)?;
-            // --threads from the start: the warm start runs at it too.
+            // --threads from the start (Trainer::new applies it): the warm start runs at it too.
             if let Some(n) = a.threads {
                 exp.train.threads = n;
             }
@@ -297,10 +300,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
             (t, out.clone())
         }
     };
-    if let Some(n) = a.threads {
-        t.train.threads = n;
-        tch::set_num_threads(n);
-    }
     if let Some(steps) = a.steps {
         t.train.total_steps = steps;
     }

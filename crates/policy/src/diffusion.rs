@@ -23,7 +23,7 @@
 //! are zeroed after every step; degrees are clamped away from 0 before the
 //! inverse square root.
 
-use tch::nn::{self, Module};
+use tch::nn;
 use tch::{Kind, Tensor};
 
 use crate::config::{DiffusionConfig, DiffusionGradient};
@@ -44,8 +44,8 @@ impl PositiveMlp {
         Self { l1: linear(vs / "l1", d, d, 2f64.sqrt()), l2: linear(vs / "l2", d, d, 1.0) }
     }
     fn forward(&self, x: &Tensor) -> Tensor {
-        let h = counted_linear(&self.l1, self.l1.forward(x)).relu();
-        counted_linear(&self.l2, self.l2.forward(&h)).softplus()
+        let h = counted_linear(&self.l1, x).relu();
+        counted_linear(&self.l2, &h).softplus()
     }
 }
 

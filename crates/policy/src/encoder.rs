@@ -48,19 +48,21 @@ impl Dense {
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let out = match self.precision {
-            Precision::Fp32 => self.lin.forward(x),
+        match self.precision {
+            Precision::Fp32 => counted_linear(&self.lin, x),
             Precision::Bf16 => {
                 let b = self.lin.bs.as_ref().map(|b| b.to_kind(Kind::BFloat16));
-                x.to_kind(Kind::BFloat16).linear(&self.lin.ws.to_kind(Kind::BFloat16), b.as_ref()).to_kind(Kind::Float)
+                let out = x.to_kind(Kind::BFloat16).linear(&self.lin.ws.to_kind(Kind::BFloat16), b.as_ref()).to_kind(Kind::Float);
+                crate::profile::flops::product(&out, self.lin.ws.size()[1]);
+                out
             }
-        };
-        counted_linear(&self.lin, out)
+        }
     }
 }
 
-/// `out` of `lin`, its product counted ([`crate::profile::flops`]).
-pub fn counted_linear(lin: &nn::Linear, out: Tensor) -> Tensor {
+/// `lin` applied to `x`, its product counted ([`crate::profile::flops`]).
+pub fn counted_linear(lin: &nn::Linear, x: &Tensor) -> Tensor {
+    let out = x.apply(lin);
     crate::profile::flops::product(&out, lin.ws.size()[1]);
     out
 }

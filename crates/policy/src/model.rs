@@ -57,9 +57,9 @@ impl Mlp {
         }
     }
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let h = counted_linear(&self.l1, self.l1.forward(x)).tanh();
-        let h = counted_linear(&self.l2, self.l2.forward(&h)).tanh();
-        counted_linear(&self.out, self.out.forward(&h))
+        let h = counted_linear(&self.l1, x).tanh();
+        let h = counted_linear(&self.l2, &h).tanh();
+        counted_linear(&self.out, &h)
     }
 
     /// Share of first-layer units in tanh's flat part (|pre-activation| > 2,
@@ -242,7 +242,7 @@ impl ActorCritic {
             Encoder::Mlp { mlp, poi_proj } => {
                 let f = Features {
                     ego: mlp.forward(&mlp_input(batch, x)).tanh(),
-                    pois: counted_linear(poi_proj, poi_proj.forward(&x.pois)),
+                    pois: counted_linear(poi_proj, &x.pois),
                     iterations: 0,
                 };
                 laps.lap("encoder");
