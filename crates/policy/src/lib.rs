@@ -22,5 +22,5 @@ pub use config::{
     DiffusionConfig, DiffusionGradient, EntitySlots, HypergraphConfig, LearnedMethod, PoiTokens, PolicyConfig, PolicyConfigError, Precision,
 };
 pub use features::InputScales;
-pub use model::{ActorCritic, ActorOutput, Diagnostics, TrainOutput, critic_input_into, critic_input_len};
+pub use model::{ActorCritic, ActorOutput, Diagnostics, PACK_MIN_ROWS, TrainOutput, critic_input_into, critic_input_len};
 pub use profile::Laps;

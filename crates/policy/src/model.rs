@@ -30,8 +30,9 @@ use crate::profile::Laps;
 use hsam_sim::obs::{ObsLayout, Observation};
 
 const ACTOR_GAIN: f64 = 0.01;
-/// Batches smaller than this are not packed (measured: at the rollout's 24
-/// rows packing doubled the inference time; PPO minibatches have ~800).
+/// Training batches smaller than this are not packed (measured: at the
+/// rollout's 24 rows packing doubled the inference time; PPO minibatches
+/// have ~800). Evaluation packs from fewer rows (`hsam_train`'s controller).
 pub const PACK_MIN_ROWS: usize = 256;
 /// The logit of an illegal macro-action (never sampled, probability 0).
 pub const MASKED_LOGIT: f64 = -1e9;
@@ -240,11 +241,7 @@ impl ActorCritic {
                 Features { ego: both.select(1, 0), pois: both.narrow(1, r + m, p), iterations: out.iterations }
             }
             Encoder::Mlp { mlp, poi_proj } => {
-                let f = Features {
-                    ego: mlp.forward(&mlp_input(batch, x)).tanh(),
-                    pois: counted_linear(poi_proj, &x.pois),
-                    iterations: 0,
-                };
+                let f = Features { ego: mlp.forward(&mlp_input(batch, x)).tanh(), pois: counted_linear(poi_proj, &x.pois), iterations: 0 };
                 laps.lap("encoder");
                 f
             }
@@ -302,13 +299,13 @@ impl ActorCritic {
     }
 
     /// `obs` as the encoder takes them: packed into groups under
-    /// `entity_slots = "packed"` (the transformer encoders) from
-    /// [`PACK_MIN_ROWS`] rows on, one padded group otherwise (MLP-SAMARL's
-    /// input has a fixed width; a small batch, such as a rollout step's,
-    /// loses more to one call per group than it saves).
-    pub fn pack(&self, obs: &[&Observation], device: Device) -> Packed {
+    /// `entity_slots = "packed"` (the transformer encoders) from `min_rows`
+    /// rows on ([`PACK_MIN_ROWS`] in training), one padded group otherwise
+    /// (MLP-SAMARL's input has a fixed width; a small batch loses more to one
+    /// call per group than it saves). The values are the same either way.
+    pub fn pack(&self, obs: &[&Observation], device: Device, min_rows: usize) -> Packed {
         match (&self.encoder, self.entity_slots) {
-            (Encoder::Hyper { .. }, EntitySlots::Packed) if obs.len() >= PACK_MIN_ROWS => ObsBatch::packed(obs, &self.layout, device),
+            (Encoder::Hyper { .. }, EntitySlots::Packed) if obs.len() >= min_rows => ObsBatch::packed(obs, &self.layout, device),
             _ => Packed::whole(ObsBatch::new(obs, &self.layout, device)),
         }
     }
@@ -701,7 +698,7 @@ mod tests {
         let mut policy = PolicyConfig::default();
         policy.diffusion.epsilon = 1e-30;
         let m = ActorCritic::new(&vs.root(), LearnedMethod::HyperSamarl, &policy, &layout, InputScales::new(&cfg));
-        let packed = m.pack(&rows, Device::Cpu);
+        let packed = m.pack(&rows, Device::Cpu, PACK_MIN_ROWS);
         assert!(packed.groups.len() >= 3, "the case should need several groups, got {}", packed.groups.len());
         let slots: i64 = packed.groups.iter().map(|g| g.len() * (g.robots.size()[2] + g.humans.size()[2])).sum();
         let padded_slots = rows.len() as i64 * (layout.robot_capacity + layout.human_capacity) as i64;

@@ -120,7 +120,7 @@ impl BatchController for LearnedController<'_> {
             }
         }
         let rows: Vec<&Observation> = live.iter().filter_map(|&(slot, _)| self.slots[slot].as_ref()).flat_map(|ep| &ep.obs).collect();
-        let batch = self.net.pack(&rows, self.device);
+        let batch = self.net.pack(&rows, self.device, INFER_PACK_MIN_ROWS);
         let out = tch::no_grad(|| self.net.actor_packed(&batch));
         let p = layout.poi_capacity;
         let logits: Vec<f32> = out.macro_logits.to_device(Device::Cpu).to_kind(Kind::Float).view([-1]).try_into()?;
@@ -157,12 +157,20 @@ impl BatchController for LearnedController<'_> {
     }
 }
 
-/// Episodes a trained policy plays at once in [`evaluate_policy`].
-pub const EVAL_WIDTH: usize = 32;
+/// Episodes a trained policy plays at once in [`evaluate_policy`]: 128
+/// episodes' robots make batches that are packed (measured, BENCHMARKS.md:
+/// 500 episodes of 5r5h10p 1.3x faster than 32 at a time).
+pub const EVAL_WIDTH: usize = 128;
 
 /// Seeds per task of [`evaluate_policy`]: each task plays its seeds in
 /// lockstep at [`EVAL_WIDTH`] on one worker thread.
-pub const EVAL_CHUNK: usize = 32;
+pub const EVAL_CHUNK: usize = 128;
+
+/// A [`LearnedController`] packs batches from this many rows on (measured
+/// at [`EVAL_WIDTH`]: 9 % faster than from `PACK_MIN_ROWS`, so that the
+/// batches stay packed as episodes end). Training's validation episodes,
+/// 8 at a time, stay below it; the training rollouts keep `PACK_MIN_ROWS`.
+pub const INFER_PACK_MIN_ROWS: usize = 64;
 
 /// A trained policy's greedy play of the episodes of `seeds` (`hsam eval
 /// --checkpoint`, `hsam reproduce`, the learning benchmark), on the CPU.

@@ -6,7 +6,7 @@
 //! of a rollout completes in a later one.
 
 use hsam_baselines::Allocator;
-use hsam_policy::{critic_input_into, critic_input_len};
+use hsam_policy::{PACK_MIN_ROWS, critic_input_into, critic_input_len};
 use hsam_sim::obs::{self, ObsLayout, Observation};
 use hsam_sim::{Action, DVec2, Env, EnvState, StepOutcome};
 use rayon::prelude::*;
@@ -187,7 +187,7 @@ impl Trainer {
         self.laps.start();
         for _step in 0..self.train.num_steps {
             let (observations, critics) = self.observe_all();
-            let batch = self.net.pack(&observations.iter().collect::<Vec<_>>(), self.device);
+            let batch = self.net.pack(&observations.iter().collect::<Vec<_>>(), self.device, PACK_MIN_ROWS);
             self.laps.lap("rollout: observations");
             let out = tch::no_grad(|| self.net.actor_packed(&batch));
             let logits = Self::to_vec(&out.macro_logits)?;

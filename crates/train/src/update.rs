@@ -5,8 +5,8 @@
 //! value loss, both levels, one Adam step per minibatch with global-norm
 //! clipping.
 
-use hsam_policy::Laps;
 use hsam_policy::model::{categorical_log_prob_entropy, gaussian_log_prob_entropy};
+use hsam_policy::{Laps, PACK_MIN_ROWS};
 use rand::seq::SliceRandom;
 use tch::{Kind, Tensor};
 
@@ -147,7 +147,7 @@ impl Trainer {
 
         // One encoder pass: the local samples, then the macro samples.
         let obs: Vec<_> = li.iter().map(|&i| &local[i].obs).chain(mi.iter().map(|&i| &macros[i].obs)).collect();
-        let out = self.net.actor_split(&self.net.pack(&obs, dev), li.len() as i64, laps);
+        let out = self.net.actor_split(&self.net.pack(&obs, dev, PACK_MIN_ROWS), li.len() as i64, laps);
 
         // Local level.
         let actions = Tensor::from_slice(&li.iter().flat_map(|&i| local[i].action).collect::<Vec<f32>>()).view([-1, 2]).to_device(dev);

@@ -233,7 +233,7 @@ fn parallel_evaluation_equals_chunks_played_in_sequence() {
     t.iterate().unwrap();
     let policy = LoadedPolicy::new(t.checkpoint_meta(), &t.tensors(), Device::Cpu).unwrap();
     let cfg = sim(3);
-    let seeds: Vec<u64> = (0..(2 * EVAL_CHUNK + 7) as u64).map(|k| 1000 + 17 * k).collect();
+    let seeds: Vec<u64> = (0..(EVAL_CHUNK + 7) as u64).map(|k| 1000 + 17 * k).collect();
     tch::set_num_threads(1);
     let mut ctrl = LearnedController::new(&policy.net, ActionMode::Deterministic, Device::Cpu);
     let sequential: Vec<_> =
