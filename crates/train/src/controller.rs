@@ -168,8 +168,9 @@ pub const EVAL_CHUNK: usize = 128;
 
 /// A [`LearnedController`] packs batches from this many rows on (measured
 /// at [`EVAL_WIDTH`]: 9 % faster than from `PACK_MIN_ROWS`, so that the
-/// batches stay packed as episodes end). Training's validation episodes,
-/// 8 at a time, stay below it; the training rollouts keep `PACK_MIN_ROWS`.
+/// batches stay packed as episodes end). Training's validation (8 episodes
+/// by default: 24–40 rows on the shipped configs) stays below it; the
+/// training rollouts keep `PACK_MIN_ROWS`. Packing changes no value.
 pub const INFER_PACK_MIN_ROWS: usize = 64;
 
 /// A trained policy's greedy play of the episodes of `seeds` (`hsam eval
