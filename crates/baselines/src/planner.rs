@@ -98,6 +98,7 @@ pub struct OrcaPlanner {
     neighbors: Vec<OrcaNeighbor>,
     obstacle_idx: Vec<(f64, usize)>,
     obstacle_ids: Vec<usize>,
+    prefs: Vec<DVec2>,
 }
 
 impl OrcaPlanner {
@@ -105,7 +106,23 @@ impl OrcaPlanner {
         Self { cfg, ..Self::default() }
     }
 
+    /// Every robot's ORCA velocity, preferring the straight line at `v_pref`
+    /// to `targets[i]` (or, where that is `None`, its current target).
     pub fn plan(&mut self, env: &Env, targets: &[Option<usize>], out: &mut [DVec2]) {
+        let sc = env.config();
+        let mut prefs = std::mem::take(&mut self.prefs);
+        prefs.clear();
+        prefs.extend(env.robots().iter().zip(targets).map(|(r, t)| {
+            t.or(r.target).map_or(DVec2::ZERO, |t| toward(r.position, env.pois()[t].position, sc.robots.v_pref, sc.time_step))
+        }));
+        self.avoid(env, &prefs, out);
+        self.prefs = prefs;
+    }
+
+    /// Every robot's ORCA velocity given its preferred velocity `prefs[i]`:
+    /// the velocity closest to it that ORCA deems collision-free against the
+    /// pedestrians and other robots in sensor range (and static obstacles).
+    pub fn avoid(&mut self, env: &Env, prefs: &[DVec2], out: &mut [DVec2]) {
         let sc = env.config();
         let robots = env.robots();
         let humans = env.humans();
@@ -114,8 +131,7 @@ impl OrcaPlanner {
         let params =
             OrcaParams { time_step: sc.time_step, time_horizon: self.cfg.time_horizon, time_horizon_obst: self.cfg.time_horizon_obst };
         for (i, r) in robots.iter().enumerate() {
-            let pref =
-                targets[i].or(r.target).map_or(DVec2::ZERO, |t| toward(r.position, env.pois()[t].position, sc.robots.v_pref, sc.time_step));
+            let pref = prefs[i];
             let cands = humans
                 .iter()
                 .enumerate()

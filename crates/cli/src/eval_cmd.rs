@@ -39,6 +39,13 @@ pub struct EvalArgs {
     /// alone) and print the drop in AS and SS.
     #[arg(long, value_enum)]
     ablate: Option<Ablation>,
+    /// Also evaluate each checkpoint with its velocities from ORCA (not in
+    /// the paper): `shield` takes the policy's velocity as ORCA's preferred
+    /// velocity; `orca` drives straight to the policy's targets with ORCA,
+    /// the local head unused (the learned allocation alone). ORCA's
+    /// parameters: the config's `[baselines.orca]`. Repeatable.
+    #[arg(long, value_enum)]
+    local: Vec<LocalArg>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -55,8 +62,32 @@ enum Ablation {
     Hypergraph,
 }
 
-/// Suffix of the row key of a checkpoint evaluated with `--ablate hypergraph`.
-const NO_HYPERGRAPH: &str = " (no G*)";
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum LocalArg {
+    Shield,
+    Orca,
+}
+
+/// How one checkpoint's row is played: as trained, or changed at inference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Variant {
+    AsTrained,
+    NoHypergraph,
+    Local(LocalArg),
+}
+
+/// Row-key suffixes of the variants, and what the table label adds.
+const VARIANTS: [(Variant, &str, &str); 3] = [
+    (Variant::NoHypergraph, " (no G*)", " without G*"),
+    (Variant::Local(LocalArg::Shield), " (ORCA shield)", " + ORCA shield"),
+    (Variant::Local(LocalArg::Orca), " (ORCA local)", ", ORCA local planner"),
+];
+
+impl Variant {
+    fn suffix(self) -> &'static str {
+        VARIANTS.iter().find(|v| v.0 == self).map_or("", |v| v.1)
+    }
+}
 
 /// Which scenarios, and how many threads play them (`eval` and `reproduce`).
 #[derive(Args)]
@@ -138,14 +169,14 @@ pub fn progress_bar(total: u64, quiet: bool) -> Result<ProgressBar> {
 /// The table label of a row key: a method's paper label (`name@dir` keeps
 /// its `@dir`), ablated rows marked.
 pub fn row_label(key: &str) -> String {
-    let (name, ablated) = key.strip_suffix(NO_HYPERGRAPH).map_or((key, false), |n| (n, true));
+    let (name, marked) = VARIANTS.iter().find_map(|v| Some((key.strip_suffix(v.1)?, v.2))).unwrap_or((key, ""));
     let base = name.split('@').next().unwrap_or(name);
     let label = match (name.parse::<Method>(), base.parse::<hsam_policy::LearnedMethod>()) {
         (Ok(m), _) => m.label().to_string(),
         (_, Ok(l)) => name.replacen(base, l.label(), 1),
         _ => name.to_string(),
     };
-    if ablated { format!("{label} without G*") } else { label }
+    format!("{label}{marked}")
 }
 
 /// A worker pool of `threads` threads (all cores when `None`).
@@ -186,10 +217,19 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         SplitArg::Validation => Split::Validation,
     };
     let seeds = scenario_seeds(split, a.scenarios.seed, a.scenarios.episodes);
-    let passes = |p: &hsam_train::LoadedPolicy| {
-        if a.ablate == Some(Ablation::Hypergraph) && p.meta.state.method != hsam_policy::LearnedMethod::MlpSamarl { 2 } else { 1 }
+    let variants = |p: &hsam_train::LoadedPolicy| {
+        let mut v = vec![Variant::AsTrained];
+        if a.ablate == Some(Ablation::Hypergraph) && p.meta.state.method != hsam_policy::LearnedMethod::MlpSamarl {
+            v.push(Variant::NoHypergraph);
+        }
+        for &l in &a.local {
+            if !v.contains(&Variant::Local(l)) {
+                v.push(Variant::Local(l));
+            }
+        }
+        v
     };
-    let learned_passes: usize = policies.iter().map(passes).sum();
+    let learned_passes: usize = policies.iter().map(|p| variants(p).len()).sum();
     let bar = progress_bar((exps.len() * (methods.len() + learned_passes) * a.scenarios.episodes) as u64, a.quiet)?;
     let mut rows = Rows::default();
     for exp in &exps {
@@ -197,30 +237,35 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             rows.play(m.name(), exp, Player::Classical(m), &seeds, &pool, &bar)?;
         }
         for (p, key) in policies.iter_mut().zip(&learned_keys) {
-            for pass in 0..passes(p) {
-                p.net.ablate_hypergraph = pass == 1;
-                let key = if pass == 1 { format!("{key}{NO_HYPERGRAPH}") } else { key.clone() };
-                rows.play(&key, exp, Player::Learned(&*p), &seeds, &pool, &bar)?;
+            for variant in variants(p) {
+                p.net.ablate_hypergraph = variant == Variant::NoHypergraph;
+                p.local = match variant {
+                    Variant::Local(LocalArg::Shield) => hsam_train::Local::Shield(exp.baselines.orca.clone()),
+                    Variant::Local(LocalArg::Orca) => hsam_train::Local::Orca(exp.baselines.orca.clone()),
+                    Variant::AsTrained | Variant::NoHypergraph => hsam_train::Local::Policy,
+                };
+                rows.play(&format!("{key}{}", variant.suffix()), exp, Player::Learned(&*p), &seeds, &pool, &bar)?;
             }
             p.net.ablate_hypergraph = false;
+            p.local = hsam_train::Local::Policy;
         }
     }
     let summaries = &rows.summaries;
     let ablation_lines: Vec<String> = summaries
         .iter()
-        .filter_map(|ab| {
-            let base = ab.method.strip_suffix(NO_HYPERGRAPH)?;
-            let full = summaries.iter().find(|s| s.method == base && s.config == ab.config)?;
+        .filter_map(|changed| {
+            let (base, what) = VARIANTS.iter().find_map(|v| Some((changed.method.strip_suffix(v.1)?, v.2)))?;
+            let full = summaries.iter().find(|s| s.method == base && s.config == changed.config)?;
+            let (as0, as1) = (full.allocation_score.mean, changed.allocation_score.mean);
+            let (ss0, ss1) = (full.social_score.mean, changed.social_score.mean);
+            let (c0, c1) = (full.collision_rate.mean, changed.collision_rate.mean);
             Some(format!(
-                "Ablation on {}: {base} without G* changes AS by {:+.1} ({:.1} → {:.1}) and SS by {:+.1} ({:.1} → {:.1}), same {} scenarios.",
-                ab.config,
-                ab.allocation_score.mean - full.allocation_score.mean,
-                full.allocation_score.mean,
-                ab.allocation_score.mean,
-                ab.social_score.mean - full.social_score.mean,
-                full.social_score.mean,
-                ab.social_score.mean,
-                ab.episodes
+                "On {}: {base}{what} changes AS by {:+.1} ({as0:.1} → {as1:.1}), SS by {:+.1} ({ss0:.1} → {ss1:.1}) and the collision rate by {:+.3} ({c0:.3} → {c1:.3}), same {} scenarios.",
+                changed.config,
+                as1 - as0,
+                ss1 - ss0,
+                c1 - c0,
+                changed.episodes
             ))
         })
         .collect();

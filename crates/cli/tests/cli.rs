@@ -319,13 +319,34 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     let meta = std::fs::read_to_string(run.join("checkpoint.json")).unwrap();
     assert!(meta.contains("\"demonstrator\": \"greedy-orca\""), "the warm start is recorded in the checkpoint");
 
-    let o = hsam(&["eval", "--quiet", "--checkpoint", r, "--ablate", "hypergraph", "--split", "validation", "--episodes", "2"]);
+    let o = hsam(&[
+        "eval",
+        "--quiet",
+        "--checkpoint",
+        r,
+        "--ablate",
+        "hypergraph",
+        "--local",
+        "shield",
+        "--local",
+        "orca",
+        "--split",
+        "validation",
+        "--episodes",
+        "2",
+    ]);
     let (stdout, err) = text(&o);
     assert!(o.status.success(), "{err}");
-    assert!(
-        stdout.contains("| Hyper-SAMARL without G* |") && stdout.contains("Ablation on tiny") && stdout.contains("validation split"),
-        "{stdout}"
-    );
+    for row in ["| Hyper-SAMARL |", "| Hyper-SAMARL without G* |", "| Hyper-SAMARL + ORCA shield |", "| Hyper-SAMARL, ORCA local planner |"]
+    {
+        assert!(stdout.contains(row), "{row} missing:\n{stdout}");
+    }
+    for change in
+        ["hyper-samarl without G* changes AS", "hyper-samarl + ORCA shield changes AS", "hyper-samarl, ORCA local planner changes AS"]
+    {
+        assert!(stdout.contains(&format!("On tiny: {change}")), "{change} missing:\n{stdout}");
+    }
+    assert!(stdout.contains("validation split"), "{stdout}");
 
     // `--steps 0`: the clone alone, a checkpoint at 0 env steps that eval reads.
     let clone = dir.path().join("clone");

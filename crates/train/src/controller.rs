@@ -4,6 +4,7 @@
 use std::sync::{Mutex, PoisonError};
 
 use hsam_baselines::Allocator;
+use hsam_baselines::planner::{OrcaPlanner, OrcaPlannerConfig};
 use hsam_eval::BatchController;
 use hsam_policy::ActorCritic;
 use hsam_policy::model::MASKED_LOGIT;
@@ -63,6 +64,23 @@ pub fn normal(rng: &mut ChaCha8Rng) -> f32 {
     rng.sample(StandardNormal)
 }
 
+/// Where a learned policy's robot velocities come from at inference.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub enum Local {
+    /// The policy's local head: the method as trained.
+    #[default]
+    Policy,
+    /// The policy's velocity as ORCA's preferred velocity: ORCA moves each
+    /// robot at the velocity closest to it that it deems collision-free
+    /// against pedestrians and other robots (a safety layer of ours, not in
+    /// the paper; `hsam eval --local shield`).
+    Shield(OrcaPlannerConfig),
+    /// ORCA straight to the policy's targets, the local head unused: the
+    /// learned allocation alone, navigated as Greedy-ORCA navigates
+    /// (`hsam eval --local orca`).
+    Orca(OrcaPlannerConfig),
+}
+
 /// One episode's state inside a [`LearnedController`].
 struct Episode {
     obs: Vec<Observation>,
@@ -78,11 +96,23 @@ pub struct LearnedController<'a> {
     mode: ActionMode,
     device: Device,
     slots: Vec<Option<Episode>>,
+    local: Local,
+    planner: OrcaPlanner,
+    prefs: Vec<DVec2>,
 }
 
 impl<'a> LearnedController<'a> {
     pub fn new(net: &'a ActorCritic, mode: ActionMode, device: Device) -> Self {
-        Self { net, mode, device, slots: Vec::new() }
+        Self { net, mode, device, slots: Vec::new(), local: Local::Policy, planner: OrcaPlanner::default(), prefs: Vec::new() }
+    }
+
+    /// The same controller with its velocities from `local`.
+    pub fn with_local(mut self, local: Local) -> Self {
+        if let Local::Shield(cfg) | Local::Orca(cfg) = &local {
+            self.planner = OrcaPlanner::new(cfg.clone());
+        }
+        self.local = local;
+        self
     }
 }
 
@@ -152,6 +182,14 @@ impl BatchController for LearnedController<'_> {
                 };
             }
             first += ep.obs.len();
+            match &self.local {
+                Local::Policy => {}
+                Local::Shield(_) => {
+                    self.prefs.clone_from(&action.velocities);
+                    self.planner.avoid(env, &self.prefs, &mut action.velocities);
+                }
+                Local::Orca(_) => self.planner.plan(env, &action.targets, &mut action.velocities),
+            }
         }
         Ok(())
     }
@@ -197,7 +235,7 @@ pub fn evaluate_policy(
             Some(c) => c,
             None => prototype.lock().unwrap_or_else(PoisonError::into_inner).try_clone()?,
         };
-        let mut ctrl = LearnedController::new(&copy.net, ActionMode::Deterministic, Device::Cpu);
+        let mut ctrl = LearnedController::new(&copy.net, ActionMode::Deterministic, Device::Cpu).with_local(copy.local.clone());
         let played = hsam_eval::evaluate_lockstep(cfg, &mut ctrl, chunk, EVAL_WIDTH, tick);
         spare.lock().unwrap_or_else(PoisonError::into_inner).push(copy);
         Ok(played?)

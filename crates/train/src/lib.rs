@@ -16,7 +16,7 @@ pub mod value_norm;
 pub mod workload;
 
 pub use config::{TrainConfig, TrainConfigError};
-pub use controller::{ActionMode, EVAL_CHUNK, EVAL_WIDTH, LearnedController, evaluate_policy};
+pub use controller::{ActionMode, EVAL_CHUNK, EVAL_WIDTH, LearnedController, Local, evaluate_policy};
 pub use imitate::{Demos, ImitationConfig, ImitationReport};
 pub use trainer::{
     CHECKPOINT_FORMAT, CheckpointMeta, IterationStats, LevelStats, LoadedPolicy, MODEL_PREFIX, TrainError, TrainState, Trainer,

@@ -451,6 +451,8 @@ pub struct LoadedPolicy {
     pub vs: VarStore,
     pub net: ActorCritic,
     pub meta: CheckpointMeta,
+    /// Where its velocities come from when it is evaluated (default: its local head).
+    pub local: crate::controller::Local,
 }
 
 impl LoadedPolicy {
@@ -464,18 +466,18 @@ impl LoadedPolicy {
         let vs = VarStore::new(device);
         let net = ActorCritic::new(&vs.root(), meta.state.method, &meta.policy, &layout, InputScales::new(&meta.sim));
         load_weights(&vs, tensors)?;
-        Ok(Self { vs, net, meta })
+        Ok(Self { vs, net, meta, local: crate::controller::Local::Policy })
     }
 
-    /// Another copy of the network with its own weights (same values and
-    /// ablation switch), e.g. for another thread.
+    /// Another copy of the network with its own weights (same values,
+    /// ablation switch and velocity source), e.g. for another thread.
     pub fn try_clone(&self) -> Result<Self, TrainError> {
         let layout = ObsLayout::new(&self.meta.sim);
         let mut vs = VarStore::new(self.vs.device());
         let mut net = ActorCritic::new(&vs.root(), self.meta.state.method, &self.meta.policy, &layout, InputScales::new(&self.meta.sim));
         vs.copy(&self.vs)?;
         net.ablate_hypergraph = self.net.ablate_hypergraph;
-        Ok(Self { vs, net, meta: self.meta.clone() })
+        Ok(Self { vs, net, meta: self.meta.clone(), local: self.local.clone() })
     }
 }
 

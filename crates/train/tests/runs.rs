@@ -265,3 +265,45 @@ fn local_entropy_coefficient_applies_to_the_local_level() {
     assert_eq!(run(Some(TrainConfig::default().ent_coef)), paper);
     assert_ne!(run(Some(0.0)), paper);
 }
+
+/// `Local::Shield` moves every robot at ORCA's velocity for the policy's own
+/// velocity, `Local::Orca` at ORCA's velocity to the policy's targets, and
+/// neither changes the targets: checked at every step of whole episodes.
+#[test]
+fn orca_velocity_sources_wrap_the_policy() {
+    use hsam_baselines::planner::{OrcaPlanner, OrcaPlannerConfig};
+    use hsam_sim::{Action, Controller};
+    use hsam_train::{ActionMode, LearnedController, Local};
+    let mut t = trainer(LearnedMethod::HyperSamarl, 8);
+    t.iterate().unwrap();
+    let cfg = sim(3);
+    let orca = OrcaPlannerConfig::default();
+    for (seed, shielded) in [(3u64, true), (4, false)] {
+        let mut env = Env::new(cfg.clone(), seed).unwrap();
+        let mut policy = LearnedController::new(&t.net, ActionMode::Deterministic, Device::Cpu);
+        let local = if shielded { Local::Shield(orca.clone()) } else { Local::Orca(orca.clone()) };
+        let mut wrapped = LearnedController::new(&t.net, ActionMode::Deterministic, Device::Cpu).with_local(local);
+        Controller::reset(&mut policy, &env, seed).unwrap();
+        Controller::reset(&mut wrapped, &env, seed).unwrap();
+        let mut planner = OrcaPlanner::new(orca.clone());
+        let (mut steps, mut changed) = (0, 0);
+        while !env.is_done() {
+            let n = env.robots().len();
+            let (mut a, mut b) = (Action::zeros(n), Action::zeros(n));
+            policy.act(&env, &mut a).unwrap();
+            wrapped.act(&env, &mut b).unwrap();
+            assert_eq!(a.targets, b.targets, "seed {seed}, step {steps}");
+            let mut expected = vec![hsam_sim::DVec2::ZERO; n];
+            if shielded {
+                planner.avoid(&env, &a.velocities, &mut expected);
+            } else {
+                planner.plan(&env, &a.targets, &mut expected);
+            }
+            assert_eq!(b.velocities, expected, "seed {seed}, step {steps}");
+            changed += usize::from(a.velocities != b.velocities);
+            env.step(&b).unwrap();
+            steps += 1;
+        }
+        assert!(steps > 5 && changed > 0, "seed {seed}: {steps} steps, velocities changed on {changed}");
+    }
+}
