@@ -167,7 +167,7 @@ pub fn progress_bar(total: u64, quiet: bool) -> Result<ProgressBar> {
 }
 
 /// The table label of a row key: a method's paper label (`name@dir` keeps
-/// its `@dir`), ablated rows marked.
+/// its `@dir`), rows changed at inference (`VARIANTS`) marked.
 pub fn row_label(key: &str) -> String {
     let (name, marked) = VARIANTS.iter().find_map(|v| Some((key.strip_suffix(v.1)?, v.2))).unwrap_or((key, ""));
     let base = name.split('@').next().unwrap_or(name);
