@@ -140,6 +140,23 @@ fn keep_freed_memory() {
 #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
 fn keep_freed_memory() {}
 
+/// Lets MKL (linked into libtorch_cpu) choose its kernels by the CPU's
+/// instruction sets on every vendor. MKL asks this function whether the CPU
+/// is Intel's and, when it is not, runs its generic code path: on an AMD
+/// EPYC host `perf` showed `mkl_blas_def_sgemm_kernel_0_zen` plus its
+/// packing copies at ≈ 45 % of a trainer's time. The executable exports this
+/// definition (crates/cli/build.rs), so the dynamic linker binds MKL's call to
+/// it ahead of MKL's own, as an `LD_PRELOAD` would; MKL then picks its AVX2
+/// (or AVX-512) kernels from CPUID as it does on Intel CPUs, where this
+/// changes nothing. Measured on that host (BENCHMARKS.md, "MKL on AMD
+/// CPUs"): a PPO train step −17 to −20 %, a learned-policy evaluation −7 %;
+/// results move in their last digits (another kernel's float rounding),
+/// as between any two CPU models.
+#[unsafe(no_mangle)]
+pub extern "C" fn mkl_serv_intel_cpu_true() -> std::os::raw::c_int {
+    1
+}
+
 fn main() -> ExitCode {
     keep_freed_memory();
     let cli = Cli::parse();
