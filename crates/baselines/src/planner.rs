@@ -76,6 +76,24 @@ impl Default for OrcaPlannerConfig {
     }
 }
 
+impl OrcaPlannerConfig {
+    /// The first out-of-range field: (name, what was expected, the value).
+    pub fn check(&self) -> Result<(), (&'static str, &'static str, f64)> {
+        for (f, v) in [("time_horizon", self.time_horizon), ("time_horizon_obst", self.time_horizon_obst)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err((f, "a finite number > 0", v));
+            }
+        }
+        if !(self.safety_space.is_finite() && self.safety_space >= 0.0) {
+            return Err(("safety_space", "a finite number >= 0", self.safety_space));
+        }
+        if !(0.0..=1.0).contains(&self.human_responsibility) {
+            return Err(("human_responsibility", "a share in [0, 1]", self.human_responsibility));
+        }
+        Ok(())
+    }
+}
+
 impl Default for AstarConfig {
     fn default() -> Self {
         Self { cell_size: d_cell(), grid_margin: d_margin(), inflation: d_inflation(), replan_interval: d_replan() }

@@ -42,8 +42,10 @@ pub struct EvalArgs {
     /// Also evaluate each checkpoint with its velocities from ORCA (not in
     /// the paper): `shield` takes the policy's velocity as ORCA's preferred
     /// velocity; `orca` drives straight to the policy's targets with ORCA,
-    /// the local head unused (the learned allocation alone). ORCA's
-    /// parameters: the config's `[baselines.orca]`. Repeatable.
+    /// the local head unused (the learned allocation alone); `head` the
+    /// local head alone, without the shield a policy was trained with
+    /// (`[train.shield]`). ORCA's parameters: the config's
+    /// `[baselines.orca]`. Repeatable.
     #[arg(long, value_enum)]
     local: Vec<LocalArg>,
     /// No progress bar.
@@ -66,6 +68,9 @@ enum Ablation {
 enum LocalArg {
     Shield,
     Orca,
+    /// The local head's velocities to the env as they are: a policy trained
+    /// with `[train.shield]` without its shield.
+    Head,
 }
 
 /// How one checkpoint's row is played: as trained, or changed at inference.
@@ -77,11 +82,15 @@ enum Variant {
 }
 
 /// Row-key suffixes of the variants, and what the table label adds.
-const VARIANTS: [(Variant, &str, &str); 3] = [
+const VARIANTS: [(Variant, &str, &str); 4] = [
     (Variant::NoHypergraph, " (no G*)", " without G*"),
     (Variant::Local(LocalArg::Shield), " (ORCA shield)", " + ORCA shield"),
     (Variant::Local(LocalArg::Orca), " (ORCA local)", ", ORCA local planner"),
+    (Variant::Local(LocalArg::Head), " (no shield)", ", local head without a shield"),
 ];
+
+/// Marks the row key of a policy trained with `[train.shield]`: `hyper-samarl+shield`.
+pub const SHIELDED: &str = "+shield";
 
 impl Variant {
     fn suffix(self) -> &'static str {
@@ -171,8 +180,10 @@ pub fn progress_bar(total: u64, quiet: bool) -> Result<ProgressBar> {
 pub fn row_label(key: &str) -> String {
     let (name, marked) = VARIANTS.iter().find_map(|v| Some((key.strip_suffix(v.1)?, v.2))).unwrap_or((key, ""));
     let base = name.split('@').next().unwrap_or(name);
-    let label = match (name.parse::<Method>(), base.parse::<hsam_policy::LearnedMethod>()) {
+    let (method, shielded) = base.strip_suffix(SHIELDED).map_or((base, false), |m| (m, true));
+    let label = match (name.parse::<Method>(), method.parse::<hsam_policy::LearnedMethod>()) {
         (Ok(m), _) => m.label().to_string(),
+        (_, Ok(l)) if shielded => name.replacen(base, &format!("{} (trained with an ORCA shield)", l.label()), 1),
         (_, Ok(l)) => name.replacen(base, l.label(), 1),
         _ => name.to_string(),
     };
@@ -198,18 +209,16 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         Experiment::load_all(&a.configs)?
     };
     let methods = if a.methods.is_empty() && policies.is_empty() { Method::ALL.to_vec() } else { dedup(a.methods) };
-    // Row keys of the learned methods: the method name, or name@dir when repeated.
-    let learned_keys: Vec<String> = policies
+    // Row keys of the learned methods: the method name (+shield when trained
+    // with one), or name@dir when repeated.
+    let names: Vec<String> = policies
+        .iter()
+        .map(|p| format!("{}{}", p.meta.state.method.name(), if p.meta.train.shield.is_some() { SHIELDED } else { "" }))
+        .collect();
+    let learned_keys: Vec<String> = names
         .iter()
         .zip(&a.checkpoints)
-        .map(|(p, dir)| {
-            let name = p.meta.state.method.name();
-            if policies.iter().filter(|q| q.meta.state.method == p.meta.state.method).count() > 1 {
-                format!("{name}@{}", dir.display())
-            } else {
-                name.to_string()
-            }
-        })
+        .map(|(name, dir)| if names.iter().filter(|n| *n == name).count() > 1 { format!("{name}@{}", dir.display()) } else { name.clone() })
         .collect();
     let pool = pool(a.scenarios.threads)?;
     let split = match a.split {
@@ -242,12 +251,13 @@ pub fn eval(a: EvalArgs) -> Result<()> {
                 p.local = match variant {
                     Variant::Local(LocalArg::Shield) => hsam_train::Local::Shield(exp.baselines.orca.clone()),
                     Variant::Local(LocalArg::Orca) => hsam_train::Local::Orca(exp.baselines.orca.clone()),
-                    Variant::AsTrained | Variant::NoHypergraph => hsam_train::Local::Policy,
+                    Variant::Local(LocalArg::Head) => hsam_train::Local::Policy,
+                    Variant::AsTrained | Variant::NoHypergraph => p.meta.train.local(),
                 };
                 rows.play(&format!("{key}{}", variant.suffix()), exp, Player::Learned(&*p), &seeds, &pool, &bar)?;
             }
             p.net.ablate_hypergraph = false;
-            p.local = hsam_train::Local::Policy;
+            p.local = p.meta.train.local();
         }
     }
     let summaries = &rows.summaries;

@@ -195,7 +195,8 @@ fn render(a: RenderArgs) -> Result<()> {
     let seed = scenario_seed(Split::Test, a.seed, a.index);
     let (name, (m, traj)) = match &policy {
         Some(p) => {
-            let mut ctrl = hsam_train::LearnedController::new(&p.net, hsam_train::ActionMode::Deterministic, tch::Device::Cpu);
+            let mut ctrl = hsam_train::LearnedController::new(&p.net, hsam_train::ActionMode::Deterministic, tch::Device::Cpu)
+                .with_local(p.local.clone());
             (p.meta.state.method.name().to_string(), hsam_eval::record_episode(&exp.sim, &mut ctrl, seed)?)
         }
         None => (a.method.name().to_string(), hsam_eval::record_episode(&exp.sim, &mut a.method.build(&exp.baselines), seed)?),

@@ -226,7 +226,7 @@ pub fn read_log(path: &std::path::Path, up_to: u64) -> Result<Vec<LogRow>> {
 pub fn validate(t: &Trainer, episodes: usize) -> Result<Summary> {
     let seeds = scenario_seeds(Split::Validation, t.seed, episodes);
     // All validation episodes in lockstep: one inference call per step for all of them.
-    let mut ctrl = LearnedController::new(&t.net, ActionMode::Deterministic, t.device);
+    let mut ctrl = LearnedController::new(&t.net, ActionMode::Deterministic, t.device).with_local(t.train.local());
     let eps = evaluate_lockstep(&t.sim, &mut ctrl, &seeds, episodes, &|| {})?;
     Ok(Summary::of(t.method.name(), &t.sim.name, &eps))
 }

@@ -4,6 +4,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use hsam_baselines::planner::OrcaPlannerConfig;
+
+use crate::controller::Local;
 use crate::imitate::ImitationConfig;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -80,6 +83,15 @@ pub struct TrainConfig {
     /// Behaviour cloning for `hsam train --init imitate:METHOD`.
     #[serde(default)]
     pub imitation: ImitationConfig,
+    /// An ORCA safety layer between the local head and the env (`[train.shield]`,
+    /// ours, not in the paper): each robot moves at the velocity closest to
+    /// the one its policy sampled that ORCA deems collision-free against
+    /// pedestrians and the other robots. PPO keeps the sampled velocity as
+    /// the action (the shield is part of the env the policy learns in), and
+    /// the trained policy is evaluated with the same shield. Absent: the
+    /// paper's method, the local head's velocity goes to the env as it is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shield: Option<OrcaPlannerConfig>,
 }
 
 fn d_total() -> u64 {
@@ -162,6 +174,7 @@ impl Default for TrainConfig {
             validate_every: d_val_every(),
             threads: d_threads(),
             imitation: ImitationConfig::default(),
+            shield: None,
         }
     }
 }
@@ -244,6 +257,21 @@ impl TrainConfig {
         if !(0.0..1.0).contains(&im.held_out) {
             return e("imitation.held_out", "a share in [0, 1)", &im.held_out);
         }
+        if let Some(Err((f, expected, v))) = self.shield.as_ref().map(OrcaPlannerConfig::check) {
+            let field = match f {
+                "time_horizon" => "shield.time_horizon",
+                "time_horizon_obst" => "shield.time_horizon_obst",
+                "safety_space" => "shield.safety_space",
+                _ => "shield.human_responsibility",
+            };
+            return e(field, expected, &v);
+        }
         Ok(())
+    }
+
+    /// Where the velocities of a policy trained with this config come from:
+    /// its local head, through the shield when there is one.
+    pub fn local(&self) -> Local {
+        self.shield.clone().map_or(Local::Policy, Local::Shield)
     }
 }

@@ -298,7 +298,7 @@ impl Trainer {
         let mut report = self.clone_from(&demos, held, cfg)?;
         on_round(0, &report);
         for round in 1..=cfg.dagger_rounds {
-            let mut learner = LearnedController::new(&self.net, ActionMode::Deterministic, self.device);
+            let mut learner = LearnedController::new(&self.net, ActionMode::Deterministic, self.device).with_local(self.train.local());
             let more =
                 collect_on_learner(&self.sim, baselines, demonstrator, &mut learner, self.seed, cfg.episodes, round, self.train.gamma)?;
             demos.episodes.extend(more.episodes);

@@ -264,6 +264,15 @@ impl Trainer {
                 actions.push(action);
                 step_samples.push(step_obs);
             }
+            // The shield, if any: the env moves each robot at ORCA's velocity
+            // nearest to the sampled one (the samples keep the sampled one).
+            if let Some(shield) = &mut self.shield {
+                let mut prefs = Vec::with_capacity(n);
+                for (slot, action) in self.slots.iter().zip(&mut actions) {
+                    prefs.clone_from(&action.velocities);
+                    shield.avoid(&slot.env, &prefs, &mut action.velocities);
+                }
+            }
             // Every env steps on its own state: in parallel when there are many
             // (the GPU path), with the same results as in sequence.
             let outcomes: Vec<StepOutcome> = if self.slots.len() >= PARALLEL_ENVS {
@@ -323,5 +332,70 @@ impl Trainer {
         }
         self.episodes += episodes_done;
         Ok(episodes_done)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use hsam_baselines::{OrcaPlanner, OrcaPlannerConfig};
+    use hsam_policy::{LearnedMethod, PolicyConfig};
+    use hsam_sim::SimConfig;
+
+    use super::*;
+    use crate::config::TrainConfig;
+
+    /// Three robots starting 1.4 m apart among two pedestrians.
+    fn crowded() -> SimConfig {
+        toml::from_str(
+            r#"
+            name = "crowded"
+            time_limit = 20.0
+            world = { size = 10.0 }
+            robots = { count = 3, start_ring_radius = 0.8, start_noise = 0.0 }
+            humans = { count = 2, circle_radius = 1.5 }
+            pois = { count = 4, circle_margin = 0.5 }
+            observation = { history = 2 }
+            "#,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn a_shield_moves_the_env_at_orca_velocities_near_the_sampled_ones() {
+        let orca = OrcaPlannerConfig::default();
+        let policy = PolicyConfig { d_model: 16, heads: 2, ffn: 32, hidden: 32, ..PolicyConfig::default() };
+        let train = TrainConfig { num_envs: 4, num_steps: 1, threads: 1, shield: Some(orca.clone()), ..TrainConfig::default() };
+        let mut t = Trainer::new(crowded(), policy, train, LearnedMethod::HyperSamarl, 5, Device::Cpu).unwrap();
+        let mut planner = OrcaPlanner::new(orca);
+        let positions = |env: &Env| env.robots().iter().map(|r| r.position).collect::<Vec<_>>();
+        let (mut compared, mut changed) = (0, 0);
+        for step in 0..40 {
+            let before: Vec<Env> = t.slots.iter().map(|s| s.env.clone()).collect();
+            t.rollout().unwrap();
+            for (e, (slot, env)) in t.slots.iter().zip(&before).enumerate() {
+                if slot.env.step_count() != env.step_count() + 1 {
+                    continue; // the episode ended and the slot holds a fresh one
+                }
+                let n = env.robots().len();
+                let mut action = Action::zeros(n);
+                let mut sampled = Vec::with_capacity(n);
+                for i in 0..n {
+                    let a = slot.local[i].last().map_or([0.0; 2], |s| s.action);
+                    sampled.push(DVec2::new(f64::from(a[0]), f64::from(a[1])));
+                    if env.robots()[i].needs_decision {
+                        action.targets[i] = slot.open[i].as_ref().map(|o| o.sample.action as usize);
+                    }
+                }
+                let mut raw = env.clone();
+                raw.step(&Action { targets: action.targets.clone(), velocities: sampled.clone() }).unwrap();
+                planner.avoid(env, &sampled, &mut action.velocities);
+                let mut shielded = env.clone();
+                shielded.step(&action).unwrap();
+                assert_eq!(positions(&slot.env), positions(&shielded), "step {step}, env {e}");
+                compared += 1;
+                changed += usize::from(positions(&raw) != positions(&shielded));
+            }
+        }
+        assert!(compared > 100 && changed > 10, "{compared} env-steps compared, {changed} changed by the shield");
     }
 }

@@ -21,6 +21,7 @@
 use std::collections::VecDeque;
 use std::time::Instant;
 
+use hsam_baselines::OrcaPlanner;
 use hsam_eval::{Split, scenario_seed};
 use hsam_policy::{ActorCritic, InputScales, Laps, LearnedMethod, PolicyConfig};
 use hsam_sim::obs::ObsLayout;
@@ -168,6 +169,8 @@ pub struct Trainer {
     pub(crate) recent_returns: VecDeque<f64>,
     /// Stage timings (`hsam bench train --profile`); off unless enabled.
     pub laps: Laps,
+    /// The ORCA safety layer of `[train.shield]`, if any.
+    pub(crate) shield: Option<OrcaPlanner>,
 }
 
 impl Trainer {
@@ -189,6 +192,7 @@ impl Trainer {
         let opt = Adam::new(&vs, train.learning_rate, train.adam_eps);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(7);
+        let shield = train.shield.clone().map(OrcaPlanner::new);
         let mut t = Self {
             sim,
             policy,
@@ -211,6 +215,7 @@ impl Trainer {
             recent_returns: VecDeque::new(),
             imitation: None,
             laps: Laps::default(),
+            shield,
         };
         t.reset_envs()?;
         Ok(t)
@@ -451,7 +456,8 @@ pub struct LoadedPolicy {
     pub vs: VarStore,
     pub net: ActorCritic,
     pub meta: CheckpointMeta,
-    /// Where its velocities come from when it is evaluated (default: its local head).
+    /// Where its velocities come from when it is evaluated (default: as
+    /// trained, its local head, through its shield if it was trained with one).
     pub local: crate::controller::Local,
 }
 
@@ -466,7 +472,8 @@ impl LoadedPolicy {
         let vs = VarStore::new(device);
         let net = ActorCritic::new(&vs.root(), meta.state.method, &meta.policy, &layout, InputScales::new(&meta.sim));
         load_weights(&vs, tensors)?;
-        Ok(Self { vs, net, meta, local: crate::controller::Local::Policy })
+        let local = meta.train.local();
+        Ok(Self { vs, net, meta, local })
     }
 
     /// Another copy of the network with its own weights (same values,

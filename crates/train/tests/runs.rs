@@ -307,3 +307,27 @@ fn orca_velocity_sources_wrap_the_policy() {
         assert!(steps > 5 && changed > 0, "seed {seed}: {steps} steps, velocities changed on {changed}");
     }
 }
+
+#[test]
+fn a_policy_trained_with_a_shield_is_evaluated_with_it() {
+    use hsam_baselines::planner::OrcaPlannerConfig;
+    use hsam_train::Local;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("w.safetensors");
+    let shield = OrcaPlannerConfig { safety_space: 0.1, ..OrcaPlannerConfig::default() };
+    let (p, t) = small();
+    for (train, local) in [(TrainConfig { shield: Some(shield.clone()), ..t.clone() }, Local::Shield(shield.clone())), (t, Local::Policy)] {
+        let mut tr = Trainer::new(sim(3), p.clone(), train, LearnedMethod::HyperSamarl, 2, Device::Cpu).unwrap();
+        tr.iterate().unwrap();
+        Tensor::write_safetensors(&tr.tensors(), &path).unwrap();
+        let json = serde_json::to_string(&tr.checkpoint_meta()).unwrap();
+        assert_eq!(json.contains("\"shield\""), local != Local::Policy, "{json}");
+        let loaded =
+            LoadedPolicy::new(serde_json::from_str(&json).unwrap(), &Tensor::read_safetensors(&path).unwrap(), Device::Cpu).unwrap();
+        assert_eq!(loaded.local, local);
+        assert_eq!(loaded.try_clone().unwrap().local, local);
+    }
+    let bad = TrainConfig { shield: Some(OrcaPlannerConfig { human_responsibility: 1.5, ..shield }), ..TrainConfig::default() };
+    let err = bad.validate().unwrap_err();
+    assert_eq!(err.field, "shield.human_responsibility", "{err}");
+}
