@@ -183,14 +183,16 @@ impl Default for TrainConfig {
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 #[error("{field}: expected {expected}, got {got}")]
 pub struct TrainConfigError {
-    pub field: &'static str,
+    pub field: String,
     pub expected: &'static str,
     pub got: String,
 }
 
 impl TrainConfig {
     pub fn validate(&self) -> Result<(), TrainConfigError> {
-        let e = |field, expected, got: &dyn std::fmt::Display| Err(TrainConfigError { field, expected, got: got.to_string() });
+        let e = |field: &str, expected, got: &dyn std::fmt::Display| {
+            Err(TrainConfigError { field: field.to_string(), expected, got: got.to_string() })
+        };
         for (f, v) in [
             ("total_steps", self.total_steps),
             ("num_envs", self.num_envs as u64),
@@ -217,7 +219,11 @@ impl TrainConfig {
             ("imitation.dagger_rounds", self.imitation.dagger_rounds, 100),
         ] {
             if v > max {
-                return Err(TrainConfigError { field: f, expected: "a value within its bound", got: format!("{v} (bound {max})") });
+                return Err(TrainConfigError {
+                    field: f.to_string(),
+                    expected: "a value within its bound",
+                    got: format!("{v} (bound {max})"),
+                });
             }
         }
         for (f, v) in [
@@ -258,13 +264,7 @@ impl TrainConfig {
             return e("imitation.held_out", "a share in [0, 1)", &im.held_out);
         }
         if let Some(Err((f, expected, v))) = self.shield.as_ref().map(OrcaPlannerConfig::check) {
-            let field = match f {
-                "time_horizon" => "shield.time_horizon",
-                "time_horizon_obst" => "shield.time_horizon_obst",
-                "safety_space" => "shield.safety_space",
-                _ => "shield.human_responsibility",
-            };
-            return e(field, expected, &v);
+            return e(&format!("shield.{f}"), expected, &v);
         }
         Ok(())
     }

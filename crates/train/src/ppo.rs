@@ -109,6 +109,9 @@ mod sign_tests {
     use super::*;
     use crate::adam::Adam;
     use hsam_policy::model::gaussian_log_prob_entropy;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::StandardNormal;
     use tch::Device;
     use tch::nn::{Init, VarStore};
 
@@ -116,13 +119,16 @@ mod sign_tests {
     /// advantage is its first coordinate moves its mean up.
     #[test]
     fn ppo_step_moves_the_mean_towards_advantageous_actions() {
-        tch::manual_seed(0);
+        // Draws from an own stream: libtorch's global generator is shared with
+        // the tests running beside this one in the same process.
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
         let vs = VarStore::new(Device::Cpu);
         let mean = vs.root().var("mean", &[1, 2], Init::Const(0.0));
         let log_std = vs.root().var("log_std", &[2], Init::Const(0.0));
         let mut opt = Adam::new(&vs, 0.05, 1e-5);
         for _ in 0..20 {
-            let eps = Tensor::randn([256, 2], (Kind::Float, Device::Cpu));
+            let draws: Vec<f32> = (0..512).map(|_| rng.sample(StandardNormal)).collect();
+            let eps = Tensor::from_slice(&draws).view([256, 2]);
             let actions = tch::no_grad(|| mean.expand([256, 2], false) + &eps);
             let (old_lp, _) = tch::no_grad(|| gaussian_log_prob_entropy(&mean.expand([256, 2], false), &log_std, &actions));
             let adv = actions.select(1, 0);
