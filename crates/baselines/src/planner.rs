@@ -137,6 +137,17 @@ impl OrcaPlanner {
         self.prefs = prefs;
     }
 
+    /// `velocities` replaced by ORCA's velocities for them as preferred
+    /// velocities ([`OrcaPlanner::avoid`]): a safety layer over another
+    /// controller's velocities.
+    pub fn shield(&mut self, env: &Env, velocities: &mut [DVec2]) {
+        let mut prefs = std::mem::take(&mut self.prefs);
+        prefs.clear();
+        prefs.extend_from_slice(velocities);
+        self.avoid(env, &prefs, velocities);
+        self.prefs = prefs;
+    }
+
     /// Every robot's ORCA velocity given its preferred velocity `prefs[i]`:
     /// the velocity closest to it that ORCA deems collision-free against the
     /// pedestrians and other robots in sensor range (and static obstacles).

@@ -98,12 +98,11 @@ pub struct LearnedController<'a> {
     slots: Vec<Option<Episode>>,
     local: Local,
     planner: OrcaPlanner,
-    prefs: Vec<DVec2>,
 }
 
 impl<'a> LearnedController<'a> {
     pub fn new(net: &'a ActorCritic, mode: ActionMode, device: Device) -> Self {
-        Self { net, mode, device, slots: Vec::new(), local: Local::Policy, planner: OrcaPlanner::default(), prefs: Vec::new() }
+        Self { net, mode, device, slots: Vec::new(), local: Local::Policy, planner: OrcaPlanner::default() }
     }
 
     /// The same controller with its velocities from `local`.
@@ -184,10 +183,7 @@ impl BatchController for LearnedController<'_> {
             first += ep.obs.len();
             match &self.local {
                 Local::Policy => {}
-                Local::Shield(_) => {
-                    self.prefs.clone_from(&action.velocities);
-                    self.planner.avoid(env, &self.prefs, &mut action.velocities);
-                }
+                Local::Shield(_) => self.planner.shield(env, &mut action.velocities),
                 Local::Orca(_) => self.planner.plan(env, &action.targets, &mut action.velocities),
             }
         }

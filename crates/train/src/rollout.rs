@@ -267,10 +267,8 @@ impl Trainer {
             // The shield, if any: the env moves each robot at ORCA's velocity
             // nearest to the sampled one (the samples keep the sampled one).
             if let Some(shield) = &mut self.shield {
-                let mut prefs = Vec::with_capacity(n);
                 for (slot, action) in self.slots.iter().zip(&mut actions) {
-                    prefs.clone_from(&action.velocities);
-                    shield.avoid(&slot.env, &prefs, &mut action.velocities);
+                    shield.shield(&slot.env, &mut action.velocities);
                 }
             }
             // Every env steps on its own state: in parallel when there are many
