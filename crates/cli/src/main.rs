@@ -144,7 +144,7 @@ fn keep_freed_memory() {}
 /// instruction sets on every vendor. MKL asks this function whether the CPU
 /// is Intel's and, when it is not, runs its generic code path: on an AMD
 /// EPYC host `perf` showed `mkl_blas_def_sgemm_kernel_0_zen` plus its
-/// packing copies at ≈ 45 % of a trainer's time. The executable exports this
+/// packing copies at ≈ 48 % of a trainer's time. The executable exports this
 /// definition (crates/cli/build.rs), so the dynamic linker binds MKL's call to
 /// it ahead of MKL's own, as an `LD_PRELOAD` would; MKL then picks its AVX2
 /// (or AVX-512) kernels from CPUID as it does on Intel CPUs, where this
