@@ -87,6 +87,11 @@ pub struct PolicyConfig {
     /// Upper bound of the local log-std (−0.7: 0.50 m/s); noise beyond is clipped away by the env.
     #[serde(default = "d_log_std_max")]
     pub log_std_max: f64,
+    /// How the local head's output becomes the Gaussian's mean velocity
+    /// (default `square`, every checkpoint before this field; `disk` keeps
+    /// its direction trainable, see [`LocalMean`]).
+    #[serde(default)]
+    pub local_mean: LocalMean,
     /// How POI tokens enter the encoder (default `history`, the paper as written; `static` is faster).
     #[serde(default)]
     pub poi_tokens: PoiTokens,
@@ -118,6 +123,26 @@ pub enum PoiTokens {
     /// through spatial, temporal and cross-modal attention like any entity.
     #[default]
     History,
+}
+
+/// How the local head's output h ∈ R² becomes the mean velocity of the
+/// local-action Gaussian (ours: the paper gives the action, a velocity, not
+/// its parametrisation). The env clips every velocity to |v| ≤ v_pref.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LocalMean {
+    /// v_pref · tanh(h) per component: the mean lies in a square of
+    /// half-side v_pref. A component at its bound has no gradient, so a mean
+    /// pushed past the disk (which the clipped Gaussian rewards: the
+    /// farther out the mean, the less the noise shortens the executed
+    /// velocity) freezes its direction at the square's corners and edges
+    /// (measured: results/squash/README.md).
+    #[default]
+    Square,
+    /// v_pref · tanh(|h|) · h / |h|: the mean lies in the disk of radius
+    /// v_pref that the env allows, and its direction keeps a gradient at
+    /// every norm.
+    Disk,
 }
 
 /// How the transformer's PPO minibatches hold robots and pedestrians.
@@ -262,6 +287,7 @@ impl Default for PolicyConfig {
             init_log_std: d_log_std(),
             log_std_min: d_log_std_min(),
             log_std_max: d_log_std_max(),
+            local_mean: LocalMean::default(),
             poi_tokens: PoiTokens::default(),
             precision: Precision::default(),
             entity_slots: EntitySlots::default(),

@@ -19,7 +19,8 @@ pub mod profile;
 
 pub use batch::{ObsBatch, Packed};
 pub use config::{
-    DiffusionConfig, DiffusionGradient, EntitySlots, HypergraphConfig, LearnedMethod, PoiTokens, PolicyConfig, PolicyConfigError, Precision,
+    DiffusionConfig, DiffusionGradient, EntitySlots, HypergraphConfig, LearnedMethod, LocalMean, PoiTokens, PolicyConfig,
+    PolicyConfigError, Precision,
 };
 pub use features::InputScales;
 pub use model::{ActorCritic, ActorOutput, Diagnostics, PACK_MIN_ROWS, TrainOutput, critic_input_into, critic_input_len};

@@ -21,7 +21,7 @@ use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::batch::{ObsBatch, Packed};
-use crate::config::{EntitySlots, LearnedMethod, PolicyConfig};
+use crate::config::{EntitySlots, LearnedMethod, LocalMean, PolicyConfig};
 use crate::diffusion::Diffusion;
 use crate::encoder::{SpatialTemporal, counted_linear, linear};
 use crate::features::{self, HUMAN_WIDTH, InputScales, LOCAL_FEATURES, POI_WIDTH};
@@ -156,6 +156,7 @@ pub struct ActorCritic {
     local_head: Mlp,
     log_std: Tensor,
     log_std_bounds: (f64, f64),
+    local_mean: LocalMean,
     critic_scale: Tensor,
     critic_norm: nn::LayerNorm,
     macro_critic: Mlp,
@@ -163,6 +164,18 @@ pub struct ActorCritic {
     entity_slots: EntitySlots,
     /// Inference-time ablation: G* zeroed, the heads read X_ST alone.
     pub ablate_hypergraph: bool,
+}
+
+/// The local head's output `h` `[B, 2]` as a mean velocity `[B, 2]` (m/s), see [`LocalMean`].
+fn mean_velocity(h: &Tensor, how: LocalMean, speed: f64) -> Tensor {
+    match how {
+        LocalMean::Square => h.tanh() * speed,
+        LocalMean::Disk => {
+            // tanh(n) / n → 1 as n → 0: the clamp keeps it finite there.
+            let n = h.square().sum_dim_intlist(-1, true, Kind::Float).sqrt().clamp_min(1e-6);
+            h * (n.tanh() / n) * speed
+        }
+    }
 }
 
 impl ActorCritic {
@@ -205,6 +218,7 @@ impl ActorCritic {
             local_head,
             log_std,
             log_std_bounds: (cfg.log_std_min, cfg.log_std_max),
+            local_mean: cfg.local_mean,
             critic_scale,
             critic_norm,
             macro_critic,
@@ -288,7 +302,7 @@ impl ActorCritic {
     }
 
     fn local_mean(&self, local_in: &Tensor) -> Tensor {
-        self.local_head.forward(local_in).tanh() * self.scales.speed
+        mean_velocity(&self.local_head.forward(local_in), self.local_mean, self.scales.speed)
     }
 
     /// The actor for a batch of robot observations.
@@ -485,6 +499,35 @@ mod tests {
     use hsam_sim::obs::{self, HUMAN_FEATURES, Observation, POI_FEATURES};
     use hsam_sim::{Action, Env, SimConfig};
     use tch::{Device, nn::VarStore};
+
+    /// `disk` keeps the mean in the disk of radius v_pref, along h, and its
+    /// direction trainable far out, where `square` has lost every gradient
+    /// and drives along the square's diagonal whatever h's direction.
+    #[test]
+    fn a_disk_mean_keeps_its_direction_where_a_square_one_saturates() {
+        let h = Tensor::from_slice(&[0.0f32, 0.0, 0.3, -0.4, 6.0, 4.0, 0.0, -8.0]).view([4, 2]);
+        let v = |how| Vec::<f32>::try_from(mean_velocity(&h, how, 1.5).view([-1])).unwrap();
+        let disk = v(LocalMean::Disk);
+        for (row, hv) in disk.chunks(2).zip(Vec::<f32>::try_from(h.view([-1])).unwrap().chunks(2)) {
+            let (norm, hn) = (row[0].hypot(row[1]), hv[0].hypot(hv[1]));
+            assert!(norm <= 1.5 + 1e-6, "{row:?} outside the disk");
+            assert!((norm - 1.5 * hn.tanh()).abs() < 1e-5, "{row:?}: norm {norm}, want 1.5 tanh({hn})");
+            assert!((row[0] * hv[1] - row[1] * hv[0]).abs() < 1e-5, "{row:?} not along {hv:?}");
+        }
+        let square = v(LocalMean::Square);
+        assert!((square[4] - 1.5).abs() < 1e-3 && (square[5] - 1.5 * 4f32.tanh()).abs() < 1e-5, "{square:?}");
+        // The gradient of the mean's component along h's normal at h = (6, 4).
+        let grad = |how| {
+            let x = Tensor::from_slice(&[6.0f32, 4.0]).view([1, 2]).set_requires_grad(true);
+            let m = mean_velocity(&x, how, 1.0);
+            let normal = Tensor::from_slice(&[-4.0f32, 6.0]).view([1, 2]) / 52f64.sqrt();
+            (m * normal).sum(Kind::Float).backward();
+            x.grad().square().sum(Kind::Float).sqrt().double_value(&[])
+        };
+        let (g_disk, g_square) = (grad(LocalMean::Disk), grad(LocalMean::Square));
+        assert!(g_disk > 0.1, "disk: {g_disk}");
+        assert!(g_square < 0.01, "square: {g_square}");
+    }
 
     fn config(robots: usize, humans: usize, pois: usize, capacity: usize) -> SimConfig {
         let text = format!(
