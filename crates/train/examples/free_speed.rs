@@ -14,8 +14,10 @@ use std::error::Error;
 use hsam_baselines::{BaselineConfig, Method};
 use hsam_eval::{Split, record_episode, scenario_seeds};
 use hsam_sim::{Action, Controller, ControllerError, DVec2, Env};
-use hsam_train::{ActionMode, CheckpointMeta, LearnedController, LoadedPolicy};
-use tch::{Device, Tensor};
+use hsam_train::{ActionMode, LearnedController};
+use tch::Device;
+
+mod common;
 
 const CLEAR: f64 = 3.0;
 
@@ -86,12 +88,8 @@ impl<C: Controller> Controller for Measured<'_, C> {
 }
 
 fn main() -> Result<(), Box<dyn Error>> {
-    let mut args = std::env::args().skip(1);
-    let dir = args.next().ok_or("usage: free_speed RUN_DIR [EPISODES]")?;
-    let episodes: usize = args.next().map_or(Ok(50), |s| s.parse())?;
-    let meta: CheckpointMeta = serde_json::from_str(&std::fs::read_to_string(format!("{dir}/checkpoint.json"))?)?;
-    let tensors = Tensor::read_safetensors(format!("{dir}/checkpoint.safetensors"))?;
-    let policy = LoadedPolicy::new(meta, &tensors, Device::Cpu)?;
+    let (dir, episodes) = common::args("free_speed", 50)?;
+    let policy = common::load(&dir)?;
     let cfg = policy.meta.sim.clone();
     let (mut learned, mut greedy) = (Free::default(), Free::default());
     for seed in scenario_seeds(Split::Validation, 0, episodes) {

@@ -8,8 +8,10 @@
 use std::error::Error;
 
 use hsam_eval::{Split, TrajectoryFrame, record_episode, scenario_seeds};
-use hsam_train::{ActionMode, CheckpointMeta, LearnedController, LoadedPolicy};
-use tch::{Device, Tensor};
+use hsam_train::{ActionMode, LearnedController};
+use tch::Device;
+
+mod common;
 
 /// Whether robots `i` and `j` head for the same unvisited POI in frame `f`.
 fn shared(f: &TrajectoryFrame, i: usize, j: usize) -> bool {
@@ -17,12 +19,8 @@ fn shared(f: &TrajectoryFrame, i: usize, j: usize) -> bool {
 }
 
 fn main() -> Result<(), Box<dyn Error>> {
-    let mut args = std::env::args().skip(1);
-    let dir = args.next().ok_or("usage: shared_targets RUN_DIR [EPISODES]")?;
-    let episodes: usize = args.next().map_or(Ok(200), |s| s.parse())?;
-    let meta: CheckpointMeta = serde_json::from_str(&std::fs::read_to_string(format!("{dir}/checkpoint.json"))?)?;
-    let tensors = Tensor::read_safetensors(format!("{dir}/checkpoint.safetensors"))?;
-    let policy = LoadedPolicy::new(meta, &tensors, Device::Cpu)?;
+    let (dir, episodes) = common::args("shared_targets", 200)?;
+    let policy = common::load(&dir)?;
     let cfg = policy.meta.sim.clone();
     let (mut steps, mut shared_steps, mut robot_collisions, mut at_shared_target) = (0usize, 0usize, 0usize, 0usize);
     for seed in scenario_seeds(Split::Validation, 0, episodes) {
