@@ -171,8 +171,9 @@ fn mean_velocity(h: &Tensor, how: LocalMean, speed: f64) -> Tensor {
     match how {
         LocalMean::Square => h.tanh() * speed,
         LocalMean::Disk => {
-            // tanh(n) / n → 1 as n → 0: the clamp keeps it finite there.
-            let n = h.square().sum_dim_intlist(-1, true, Kind::Float).sqrt().clamp_min(1e-6);
+            // tanh(n) / n → 1 as n → 0: the clamp (before the root, whose
+            // gradient at 0 is infinite) keeps value and gradient finite there.
+            let n = h.square().sum_dim_intlist(-1, true, Kind::Float).clamp_min(1e-12).sqrt();
             h * (n.tanh() / n) * speed
         }
     }
@@ -527,6 +528,10 @@ mod tests {
         let (g_disk, g_square) = (grad(LocalMean::Disk), grad(LocalMean::Square));
         assert!(g_disk > 0.1, "disk: {g_disk}");
         assert!(g_square < 0.01, "square: {g_square}");
+        // At h = 0 exactly the disk's gradient is finite (v_pref · I there).
+        let x = Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        mean_velocity(&x, LocalMean::Disk, 1.0).sum(Kind::Float).backward();
+        assert_eq!(Vec::<f32>::try_from(x.grad().view([-1])).unwrap(), vec![1.0, 1.0]);
     }
 
     fn config(robots: usize, humans: usize, pois: usize, capacity: usize) -> SimConfig {

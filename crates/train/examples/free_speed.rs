@@ -2,7 +2,7 @@
 //! near (every pedestrian and other robot farther than `CLEAR` metres), and
 //! what velocity the policy asks for there (before the env clips it to
 //! v_pref): the learned policies' time efficiency stays below Greedy-ORCA's
-//! (0.91–0.97 against 1.00), and this says whether it is lost in free space
+//! (0.88–0.97 against 1.00), and this says whether it is lost in free space
 //! (a slow or crooked velocity) or around people.
 //! Plays validation scenarios of base seed 0 greedily on the checkpoint's
 //! own config, and Greedy-ORCA on the same scenarios.
@@ -38,21 +38,20 @@ impl Free {
         let v_pref = env.config().robots.v_pref;
         for (i, r) in env.robots().iter().enumerate() {
             let Some(t) = r.target.filter(|&t| env.pois()[t].visited_by.is_none()) else { continue };
-            let near = env
+            let mut near = env
                 .humans()
                 .iter()
                 .map(|h| h.position)
                 .chain(env.robots().iter().enumerate().filter(|&(j, _)| j != i).map(|(_, o)| o.position));
-            if near.into_iter().any(|p| (p - r.position).length() < CLEAR) {
+            if near.any(|p| (p - r.position).length() < CLEAR) {
                 continue;
             }
             let to = (env.pois()[t].position - r.position).normalize_or_zero();
             let v = velocities[i];
-            let clipped = if v.length() > v_pref { v * (v_pref / v.length()) } else { v };
             self.steps += 1;
             self.norm += v.length();
-            self.progress += clipped.dot(to);
-            self.angle += if v.length() > 0.0 { v.angle_to(to).abs().to_degrees() } else { 180.0 };
+            self.progress += v.clamp_length_max(v_pref).dot(to);
+            self.angle += if v == DVec2::ZERO { 180.0 } else { v.angle_to(to).abs().to_degrees() };
             self.saturated += usize::from(v.x.abs().max(v.y.abs()) >= 0.99 * v_pref);
         }
     }
