@@ -92,6 +92,11 @@ pub struct PolicyConfig {
     /// its direction trainable, see [`LocalMean`]).
     #[serde(default)]
     pub local_mean: LocalMean,
+    /// The local head's explicit features (default `nearest`, every
+    /// checkpoint before this field; `threat` adds the most threatening
+    /// teammate and pedestrian, see [`LocalFeatures`]).
+    #[serde(default)]
+    pub local_features: LocalFeatures,
     /// How POI tokens enter the encoder (default `history`, the paper as written; `static` is faster).
     #[serde(default)]
     pub poi_tokens: PoiTokens,
@@ -143,6 +148,25 @@ pub enum LocalMean {
     /// v_pref that the env allows, and its direction keeps a gradient at
     /// every norm.
     Disk,
+}
+
+/// The explicit features the local head reads beside the encoder's ego
+/// features (ours: the paper's heads read the encoder alone).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LocalFeatures {
+    /// Own velocity, target direction and distance, and the nearest
+    /// teammate and nearest pedestrian (relative position and velocity,
+    /// proximity): 18 features.
+    #[default]
+    Nearest,
+    /// `nearest`, plus for teammates and for pedestrians the one that comes
+    /// closest within the next few seconds if everybody keeps their
+    /// velocity (relative position and velocity, predicted proximity, time
+    /// to the closest approach): 32 features. The nearest entity is often
+    /// not the dangerous one: a pedestrian 3 m ahead walking at the robot
+    /// closes the gap in about one second.
+    Threat,
 }
 
 /// How the transformer's PPO minibatches hold robots and pedestrians.
@@ -288,6 +312,7 @@ impl Default for PolicyConfig {
             log_std_min: d_log_std_min(),
             log_std_max: d_log_std_max(),
             local_mean: LocalMean::default(),
+            local_features: LocalFeatures::default(),
             poi_tokens: PoiTokens::default(),
             precision: Precision::default(),
             entity_slots: EntitySlots::default(),

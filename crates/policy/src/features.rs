@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use crate::batch::ObsBatch;
+use crate::config::LocalFeatures;
 
 /// Width of a scaled robot row: the observation's, plus one (the target
 /// offset `[dx, dy]` becomes `[ux, uy, distance]`).
@@ -26,10 +27,22 @@ pub fn robot_width(layout: &ObsLayout) -> i64 {
 pub const HUMAN_WIDTH: i64 = HUMAN_FEATURES as i64;
 /// Width of a scaled POI row: `[dx, dy, ux, uy, distance, visited, mine, others]`.
 pub const POI_WIDTH: i64 = POI_FEATURES as i64 + 3;
-/// Explicit local features: own velocity (2); target direction (2),
-/// distance (1), has-target (1); nearest teammate and nearest pedestrian,
-/// each relative position (2), relative velocity (2), proximity (1), present (1).
-pub const LOCAL_FEATURES: i64 = 18;
+/// Explicit local features of `kind` ([`LocalFeatures::Nearest`]: own
+/// velocity (2); target direction (2), distance (1), has-target (1);
+/// nearest teammate and nearest pedestrian, each relative position (2),
+/// relative velocity (2), proximity (1), present (1). [`LocalFeatures::Threat`]
+/// adds the most threatening teammate and pedestrian, each relative
+/// position (2), relative velocity (2), predicted proximity (1), time to the
+/// closest approach ÷ [`THREAT_HORIZON`] (1), present (1)).
+pub const fn local_features(kind: LocalFeatures) -> i64 {
+    match kind {
+        LocalFeatures::Nearest => 18,
+        LocalFeatures::Threat => 32,
+    }
+}
+
+/// How far ahead (s) [`LocalFeatures::Threat`] extrapolates constant velocities.
+pub const THREAT_HORIZON: f64 = 3.0;
 
 /// Proximity is 1 at contact and falls linearly to 0 at this surface distance (m).
 const PROXIMITY_RANGE: f64 = 2.0;
@@ -57,7 +70,7 @@ impl InputScales {
 ///
 /// # Shapes
 /// `robots`: `[B, H, R, robot_width]`, `humans`: `[B, H, M, 5]`,
-/// `pois`: `[B, P, 8]`, `local`: `[B, LOCAL_FEATURES]`.
+/// `pois`: `[B, P, 8]`, `local`: `[B, local_features(kind)]`.
 #[derive(Debug)]
 pub struct Scaled {
     pub robots: Tensor,
@@ -93,8 +106,32 @@ fn nearest(rows: &Tensor, valid: &Tensor, own_vel: &Tensor, own_radius: &Tensor,
     Tensor::cat(&[rel_pos, rel_vel, prox, present.shallow_clone()], -1) * &present
 }
 
-/// Rescales a batch and computes the explicit local features.
-pub fn scale(batch: &ObsBatch, s: &InputScales) -> Scaled {
+/// The valid entity of `rows` (as in [`nearest`]) that comes closest to
+/// the ego robot within [`THREAT_HORIZON`] if both keep their velocities
+/// → `[B, 7]`: relative position, relative velocity, predicted proximity
+/// (1 at contact, 0 from [`PROXIMITY_RANGE`] on), time to the closest
+/// approach ÷ the horizon, present.
+fn threat(rows: &Tensor, valid: &Tensor, own_vel: &Tensor, own_radius: &Tensor, s: &InputScales) -> Tensor {
+    let b = rows.size()[0];
+    if rows.size()[1] == 0 {
+        return Tensor::zeros([b, 7], (Kind::Float, rows.device()));
+    }
+    let pos = rows.narrow(-1, 0, 2);
+    let vel = rows.narrow(-1, 2, 2) - own_vel.unsqueeze(1);
+    let speed_sq = vel.square().sum_dim_intlist(-1, true, Kind::Float);
+    let t = (-(&pos * &vel).sum_dim_intlist(-1, true, Kind::Float) / speed_sq.clamp_min(1e-9)).clamp(0.0, THREAT_HORIZON);
+    let closest =
+        (&pos + &vel * &t).square().sum_dim_intlist(-1, true, Kind::Float).sqrt() - rows.narrow(-1, 4, 1) - own_radius.unsqueeze(1);
+    let score = closest.squeeze_dim(-1).masked_fill(&valid.logical_not(), ABSENT);
+    let (d, idx) = score.min_dim(1, false);
+    let pick = |x: &Tensor| x.gather(1, &idx.view([b, 1, 1]).expand([b, 1, x.size()[2]], false), false).squeeze_dim(1);
+    let present = d.lt(ABSENT / 2.0).to_kind(Kind::Float).unsqueeze(-1);
+    let prox = (d.unsqueeze(-1) / -PROXIMITY_RANGE + 1.0).clamp(0.0, 1.0);
+    Tensor::cat(&[pick(&pos) / s.near, pick(&vel) / s.speed, prox, pick(&t) / THREAT_HORIZON, present.shallow_clone()], -1) * &present
+}
+
+/// Rescales a batch and computes the explicit local features of `kind`.
+pub fn scale(batch: &ObsBatch, s: &InputScales, kind: LocalFeatures) -> Scaled {
     let sz = batch.robots.size();
     let (h, r) = (sz[1], sz[2]);
     let r_pos = batch.robots.narrow(-1, 0, 2) / s.near;
@@ -119,17 +156,19 @@ pub fn scale(batch: &ObsBatch, s: &InputScales) -> Scaled {
     let mate_valid = batch.robot_mask.select(1, h - 1).narrow(1, 1, r - 1);
     let ped = batch.humans.select(1, h - 1);
     let ped_valid = batch.human_mask.select(1, h - 1);
-    let local = Tensor::cat(
-        &[
-            &own_vel / s.speed,
-            dir,
-            dist / s.far,
-            has_target,
-            nearest(&mates, &mate_valid, &own_vel, &own_radius, s),
-            nearest(&ped, &ped_valid, &own_vel, &own_radius, s),
-        ],
-        -1,
-    );
+    let mut parts = vec![
+        &own_vel / s.speed,
+        dir,
+        dist / s.far,
+        has_target,
+        nearest(&mates, &mate_valid, &own_vel, &own_radius, s),
+        nearest(&ped, &ped_valid, &own_vel, &own_radius, s),
+    ];
+    if kind == LocalFeatures::Threat {
+        parts.push(threat(&mates, &mate_valid, &own_vel, &own_radius, s));
+        parts.push(threat(&ped, &ped_valid, &own_vel, &own_radius, s));
+    }
+    let local = Tensor::cat(&parts, -1);
     Scaled { robots, humans, pois, local }
 }
 
@@ -155,4 +194,41 @@ pub fn critic_scale(layout: &ObsLayout, s: &InputScales) -> Vec<f32> {
     v.extend(std::iter::repeat_n(1.0, layout.robot_capacity));
     v.extend(std::iter::repeat_n(far, 3 * (1 + layout.robot_capacity + layout.human_capacity + layout.poi_capacity)));
     v
+}
+
+#[cfg(test)]
+mod tests {
+    use hsam_sim::obs::Observation;
+    use tch::Device;
+
+    use super::*;
+
+    /// One robot alone with two pedestrians: A 2 m away walking away from
+    /// it, B 4 m away walking straight at it at 1.5 m/s.
+    #[test]
+    fn threat_is_the_pedestrian_on_a_collision_course_not_the_nearest() {
+        let cfg: SimConfig =
+            toml::from_str("name = \"t\"\ntime_limit = 30.0\nrobots = { count = 2 }\nhumans = { count = 2 }\npois = { count = 2 }\nobservation = { history = 1 }\n")
+                .unwrap();
+        let layout = ObsLayout::new(&cfg);
+        let mut o = Observation::new(&layout);
+        o.robots[4] = 0.3;
+        o.robot_mask[0] = true;
+        o.humans[..5].copy_from_slice(&[2.0, 0.0, 1.0, 0.0, 0.3]);
+        o.humans[5..10].copy_from_slice(&[0.0, 4.0, 0.0, -1.5, 0.3]);
+        o.human_mask.fill(true);
+        let batch = ObsBatch::new(&[&o], &layout, Device::Cpu);
+        let s = InputScales::new(&cfg);
+        let near: Vec<f32> = scale(&batch, &s, LocalFeatures::Nearest).local.view([-1]).try_into().unwrap();
+        let all: Vec<f32> = scale(&batch, &s, LocalFeatures::Threat).local.view([-1]).try_into().unwrap();
+        assert_eq!((near.len() as i64, all.len() as i64), (local_features(LocalFeatures::Nearest), local_features(LocalFeatures::Threat)));
+        assert_eq!(near[..], all[..near.len()], "threat features are appended to the nearest ones");
+        let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5);
+        // Nearest pedestrian: A, at 2 m (÷ the 10 m sensor range), surface 1.4 m → proximity 0.3.
+        assert!(close(&all[12..18], &[0.2, 0.0, 1.0, 0.0, 0.3, 1.0]), "{:?}", &all[12..18]);
+        // No teammate in view: the threat teammate block is zero, present 0.
+        assert!(all[18..25].iter().all(|&x| x == 0.0), "{:?}", &all[18..25]);
+        // Threat pedestrian: B, contact in 4 / 1.5 s → predicted proximity 1, time 2.667 / 3.
+        assert!(close(&all[25..32], &[0.0, 0.4, 0.0, -1.5, 1.0, 4.0 / 1.5 / THREAT_HORIZON as f32, 1.0]), "{:?}", &all[25..32]);
+    }
 }

@@ -19,7 +19,7 @@ pub mod profile;
 
 pub use batch::{ObsBatch, Packed};
 pub use config::{
-    DiffusionConfig, DiffusionGradient, EntitySlots, HypergraphConfig, LearnedMethod, LocalMean, PoiTokens, PolicyConfig,
+    DiffusionConfig, DiffusionGradient, EntitySlots, HypergraphConfig, LearnedMethod, LocalFeatures, LocalMean, PoiTokens, PolicyConfig,
     PolicyConfigError, Precision,
 };
 pub use features::InputScales;

@@ -21,10 +21,10 @@ use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::batch::{ObsBatch, Packed};
-use crate::config::{EntitySlots, LearnedMethod, LocalMean, PolicyConfig};
+use crate::config::{EntitySlots, LearnedMethod, LocalFeatures, LocalMean, PolicyConfig};
 use crate::diffusion::Diffusion;
 use crate::encoder::{SpatialTemporal, counted_linear, linear};
-use crate::features::{self, HUMAN_WIDTH, InputScales, LOCAL_FEATURES, POI_WIDTH};
+use crate::features::{self, HUMAN_WIDTH, InputScales, POI_WIDTH};
 use crate::hypergraph;
 use crate::profile::Laps;
 use hsam_sim::obs::{ObsLayout, Observation};
@@ -157,6 +157,7 @@ pub struct ActorCritic {
     log_std: Tensor,
     log_std_bounds: (f64, f64),
     local_mean: LocalMean,
+    local_features: LocalFeatures,
     critic_scale: Tensor,
     critic_norm: nn::LayerNorm,
     macro_critic: Mlp,
@@ -203,7 +204,7 @@ impl ActorCritic {
         };
         // Macro head scores one POI from [ego ; poi] features; local head from [ego ; explicit local features].
         let macro_head = Mlp::new(&(vs / "macro_actor"), 2 * d, cfg.hidden, 1, ACTOR_GAIN);
-        let local_head = Mlp::new(&(vs / "local_actor"), d + LOCAL_FEATURES, cfg.hidden, 2, ACTOR_GAIN);
+        let local_head = Mlp::new(&(vs / "local_actor"), d + features::local_features(cfg.local_features), cfg.hidden, 2, ACTOR_GAIN);
         let log_std = vs.var("local_log_std", &[2], nn::Init::Const(cfg.init_log_std));
         let s = critic_input_len(layout) as i64;
         let critic_scale = Tensor::from_slice(&features::critic_scale(layout, &scales)).to_device(vs.device());
@@ -220,6 +221,7 @@ impl ActorCritic {
             log_std,
             log_std_bounds: (cfg.log_std_min, cfg.log_std_max),
             local_mean: cfg.local_mean,
+            local_features: cfg.local_features,
             critic_scale,
             critic_norm,
             macro_critic,
@@ -264,9 +266,9 @@ impl ActorCritic {
     }
 
     /// The inputs of the two actor heads, `[B, P, 2d]` and `[B, d +
-    /// LOCAL_FEATURES]`, and the scaled batch they came from (diagnostics).
+    /// local features]`, and the scaled batch they came from (diagnostics).
     fn head_inputs(&self, batch: &ObsBatch) -> (Tensor, Tensor, features::Scaled) {
-        let x = features::scale(batch, &self.scales);
+        let x = features::scale(batch, &self.scales, self.local_features);
         let f = self.features(batch, &x, &mut Laps::default());
         (Self::macro_input(&f.ego, &f.pois), Self::local_input(&f.ego, &x.local), x)
     }
@@ -277,7 +279,7 @@ impl ActorCritic {
         Tensor::cat(&[ego_rep, pois.shallow_clone()], -1)
     }
 
-    /// The local head's input `[B, d + LOCAL_FEATURES]`: (ego ; explicit local features).
+    /// The local head's input `[B, d + local features]`: (ego ; explicit local features).
     fn local_input(ego: &Tensor, local: &Tensor) -> Tensor {
         Tensor::cat(&[ego, local], -1)
     }
@@ -308,7 +310,7 @@ impl ActorCritic {
 
     /// The actor for a batch of robot observations.
     pub fn actor(&self, batch: &ObsBatch) -> ActorOutput {
-        let x = features::scale(batch, &self.scales);
+        let x = features::scale(batch, &self.scales, self.local_features);
         let f = self.features(batch, &x, &mut Laps::default());
         self.outputs(&f.ego, &f.pois, &x.local, &batch.action_mask, f.iterations)
     }
@@ -330,7 +332,7 @@ impl ActorCritic {
     fn packed_features(&self, packed: &Packed, laps: &mut Laps) -> (Tensor, Tensor, Tensor, Tensor, i64) {
         let (mut ego, mut pois, mut local, mut mask, mut iterations) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), 0);
         for batch in &packed.groups {
-            let x = features::scale(batch, &self.scales);
+            let x = features::scale(batch, &self.scales, self.local_features);
             laps.lap("batch building");
             let f = self.features(batch, &x, laps);
             ego.push(f.ego);

@@ -244,6 +244,13 @@ pub struct RewardConfig {
     /// Who pays for a collision that ends the episode (`on_collision = "terminate"`).
     #[serde(default)]
     pub collision_sharing: CollisionSharing,
+    /// Surface distance to the nearest other robot (m) at or under which
+    /// robot proximity is penalised like pedestrian discomfort, max(−1/d,
+    /// `discomfort_floor`), when no pedestrian is that close. Not in the
+    /// paper (its discomfort is about pedestrians only): 0, the default,
+    /// turns the case off.
+    #[serde(default)]
+    pub robot_discomfort_dist: f64,
 }
 
 /// Who pays for a collision that ends the episode.
@@ -396,6 +403,7 @@ impl Default for RewardConfig {
             progress_weight: d_progress_weight(),
             time_penalty: d_time_penalty(),
             collision_sharing: CollisionSharing::default(),
+            robot_discomfort_dist: 0.0,
         }
     }
 }
@@ -601,6 +609,7 @@ impl SimConfig {
             finite(f, v)?;
         }
         non_negative("reward.discomfort_dist", w.discomfort_dist)?;
+        non_negative("reward.robot_discomfort_dist", w.robot_discomfort_dist)?;
         non_negative("reward.time_penalty", w.time_penalty)?;
 
         if let Some(d) = self.decisions.pedestrian_near_target {

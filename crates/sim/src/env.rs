@@ -93,6 +93,9 @@ pub struct StepOutcome {
     /// Per robot, the minimum surface distance to any pedestrian during the
     /// step (swept); infinite without pedestrians.
     pub min_human_distance: Vec<f64>,
+    /// Per robot, the minimum surface distance to any other robot during
+    /// the step (swept); infinite for a robot alone.
+    pub min_robot_distance: Vec<f64>,
 }
 
 /// A hand-made initial state (tests, demonstrations): replaces the random
@@ -516,6 +519,7 @@ impl Env {
             self.robots.len(),
             &out.events,
             &out.min_human_distance,
+            &out.min_robot_distance,
             &progress,
             self.time(),
             team_end,
@@ -658,6 +662,8 @@ impl Env {
         let n = self.robots.len();
         out.min_human_distance.clear();
         out.min_human_distance.resize(n, f64::INFINITY);
+        out.min_robot_distance.clear();
+        out.min_robot_distance.resize(n, f64::INFINITY);
         for i in 0..n {
             let (a0, a1) = (self.prev_robot_pos[i], self.robots[i].position);
             let mut collided = None;
@@ -672,11 +678,16 @@ impl Env {
             if nearest.0 < 0.0 {
                 collided = Some(Collider::Human(nearest.1));
             }
+            let mut first_robot = None;
+            for j in (0..n).filter(|&j| j != i) {
+                let d = swept_distance(a0, a1, self.prev_robot_pos[j], self.robots[j].position) - 2.0 * rr;
+                out.min_robot_distance[i] = out.min_robot_distance[i].min(d);
+                if d < 0.0 && first_robot.is_none() {
+                    first_robot = Some(Collider::Robot(j));
+                }
+            }
             if collided.is_none() {
-                collided = (0..n)
-                    .filter(|&j| j != i)
-                    .find(|&j| swept_distance(a0, a1, self.prev_robot_pos[j], self.robots[j].position) < 2.0 * rr)
-                    .map(Collider::Robot);
+                collided = first_robot;
             }
             if collided.is_none() {
                 let v = &self.obstacles.vertices;

@@ -8,6 +8,7 @@
 //! | this robot collided | `collision` (−100) |
 //! | time limit with POIs left | `timeout` (−100) |
 //! | nearest pedestrian at surface distance d ≤ `discomfort_dist` | max(−1/d, `discomfort_floor`) |
+//! | nearest other robot at surface distance d ≤ `robot_discomfort_dist` (0: off, the paper) | max(−1/d, `discomfort_floor`) |
 //! | otherwise | `progress_weight` · Δd_goal − `time_penalty` · t |
 //!
 //! Δd_goal is the decrease of the distance to the robot's target during the
@@ -29,8 +30,8 @@ pub fn team_collision_penalty(w: &RewardConfig, step: u32, max_steps: u32, dt: f
     w.collision + w.timeout - w.time_penalty * dt * rest
 }
 
-/// Rewards of `n` robots for one step. `min_human_distance` and `progress`
-/// have one entry per robot; `time` is the episode time after the step;
+/// Rewards of `n` robots for one step. `min_human_distance`,
+/// `min_robot_distance` and `progress` have one entry per robot; `time` is the episode time after the step;
 /// `team_end` is [`team_collision_penalty`] when a collision ends the
 /// episode under team sharing, `None` otherwise.
 #[allow(clippy::too_many_arguments)]
@@ -39,6 +40,7 @@ pub fn per_robot_into(
     n: usize,
     events: &[Event],
     min_human_distance: &[f64],
+    min_robot_distance: &[f64],
     progress: &[f64],
     time: f64,
     team_end: Option<f64>,
@@ -63,6 +65,8 @@ pub fn per_robot_into(
             w.timeout
         } else if d <= w.discomfort_dist {
             (-1.0 / d).max(w.discomfort_floor)
+        } else if w.robot_discomfort_dist > 0.0 && min_robot_distance[i] <= w.robot_discomfort_dist {
+            (-1.0 / min_robot_distance[i]).max(w.discomfort_floor)
         } else {
             w.progress_weight * progress[i] - w.time_penalty * time
         }
@@ -76,7 +80,7 @@ mod tests {
 
     fn r(events: &[Event], d: f64, progress: f64, time: f64) -> f64 {
         let mut out = Vec::new();
-        per_robot_into(&RewardConfig::default(), 1, events, &[d], &[progress], time, None, &mut out);
+        per_robot_into(&RewardConfig::default(), 1, events, &[d], &[FAR], &[progress], time, None, &mut out);
         out[0]
     }
 
@@ -121,8 +125,28 @@ mod tests {
         assert_eq!(team_collision_penalty(&w, 4, 4, 0.25), -200.0);
         let mut out = Vec::new();
         let ev = [Event::Collision { robot: 1, with: Collider::Human(0) }, Event::PoiVisited { robot: 0, poi: 1 }];
-        per_robot_into(&w, 2, &ev, &[FAR, -0.1], &[0.2, 0.2], 0.5, Some(p), &mut out);
+        per_robot_into(&w, 2, &ev, &[FAR, -0.1], &[FAR, FAR], &[0.2, 0.2], 0.5, Some(p), &mut out);
         assert_eq!(out, vec![p, p]);
+    }
+
+    #[test]
+    fn robot_proximity_is_penalised_only_when_enabled_and_no_pedestrian_is_near() {
+        let mut out = Vec::new();
+        let paper = RewardConfig::default();
+        per_robot_into(&paper, 1, &[], &[FAR], &[0.2], &[0.25], 10.0, None, &mut out);
+        assert!((out[0] - (0.5 * 0.25 - 0.001 * 10.0)).abs() < 1e-12, "off by default: {}", out[0]);
+        let w = RewardConfig { robot_discomfort_dist: 0.45, ..paper };
+        per_robot_into(&w, 1, &[], &[FAR], &[0.4], &[0.25], 10.0, None, &mut out);
+        assert_eq!(out[0], -2.5);
+        per_robot_into(&w, 1, &[], &[FAR], &[0.1], &[0.25], 10.0, None, &mut out);
+        assert_eq!(out[0], -5.0);
+        per_robot_into(&w, 1, &[], &[FAR], &[0.46], &[0.25], 10.0, None, &mut out);
+        assert!(out[0] > 0.0);
+        // A pedestrian's discomfort comes first; a visit wins over both.
+        per_robot_into(&w, 1, &[], &[0.4], &[0.1], &[0.25], 10.0, None, &mut out);
+        assert_eq!(out[0], -2.5);
+        per_robot_into(&w, 1, &[Event::PoiVisited { robot: 0, poi: 0 }], &[FAR], &[0.1], &[0.25], 10.0, None, &mut out);
+        assert_eq!(out[0], 25.0);
     }
 
     #[test]

@@ -135,6 +135,8 @@ fn check_step(env: &Env, out: &StepOutcome) {
         } else if out.min_human_distance[i] <= w.discomfort_dist {
             assert!((w.discomfort_floor..0.0).contains(&r));
             assert!(out.events.iter().any(|e| matches!(e, Event::Discomfort { robot, .. } if *robot == i)));
+        } else if w.robot_discomfort_dist > 0.0 && out.min_robot_distance[i] <= w.robot_discomfort_dist {
+            assert!((w.discomfort_floor..0.0).contains(&r));
         } else {
             // Progress term: at most v_pref · dt · weight.
             let cap = env.config().robots.v_pref * env.config().time_step * w.progress_weight + 1e-9;
@@ -156,6 +158,7 @@ fn shipped_configs_conform_under_random_actions() {
     let variants = common::shipped().into_iter().chain(common::roaming()).flat_map(|c| {
         let mut cont = c.clone();
         cont.on_collision = hsam_sim::CollisionRule::Continue;
+        cont.reward.robot_discomfort_dist = 0.45;
         [c, cont]
     });
     for cfg in variants {

@@ -170,3 +170,24 @@ fn discomfort_inverse_distance_and_floor() {
         }
     }
 }
+
+#[test]
+fn robot_proximity_inverse_distance_only_when_configured() {
+    // Two robots drive +x side by side at 1 m/s, 0.95 m apart (surface 0.35 m).
+    let make = |robot_dist: f64| {
+        let mut cfg = config(2, 0, 2, 2.0);
+        cfg.reward.robot_discomfort_dist = robot_dist;
+        let mut env = Env::from_scenario(cfg, &scenario(&[(0.0, 0.0), (0.0, 0.95)], &[], &[(30.0, 30.0), (30.0, -30.0)]), 0).unwrap();
+        run(&mut env, &[DVec2::new(1.0, 0.0), DVec2::new(1.0, 0.0)], &[0, 1])
+    };
+    let (paper, shaped) = (make(0.0), make(0.45));
+    assert_eq!(paper.len(), shaped.len());
+    for (p, s) in paper[..paper.len() - 1].iter().zip(&shaped) {
+        for i in 0..2 {
+            assert!((p.min_robot_distance[i] - 0.35).abs() < 1e-9, "{}", p.min_robot_distance[i]);
+            assert!(p.rewards[i] > -0.01, "the paper's reward has no robot proximity case: {}", p.rewards[i]);
+            assert!((s.rewards[i] + 1.0 / 0.35).abs() < 1e-9, "{}", s.rewards[i]);
+        }
+        assert!(s.events.iter().all(|e| !matches!(e, Event::Discomfort { .. })), "discomfort events stay about pedestrians");
+    }
+}
