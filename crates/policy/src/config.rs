@@ -404,3 +404,21 @@ impl PolicyConfig {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Checkpoints written before `local_mean` and `local_features` existed
+    /// load with the values they were trained with; a wrong value is refused
+    /// with the options named.
+    #[test]
+    fn local_head_options_default_to_what_older_checkpoints_used() {
+        let old: PolicyConfig = toml::from_str("d_model = 64").unwrap();
+        assert_eq!((old.local_mean, old.local_features), (LocalMean::Square, LocalFeatures::Nearest));
+        let new: PolicyConfig = toml::from_str("local_features = \"threat\"\nlocal_mean = \"disk\"").unwrap();
+        assert_eq!((new.local_mean, new.local_features), (LocalMean::Disk, LocalFeatures::Threat));
+        let err = toml::from_str::<PolicyConfig>("local_features = \"nearby\"").unwrap_err().to_string();
+        assert!(err.contains("local_features") || (err.contains("nearest") && err.contains("threat")), "{err}");
+    }
+}
