@@ -85,6 +85,29 @@ fn direction(xy: &Tensor) -> (Tensor, Tensor) {
     (xy / norm.clamp_min(1e-6), norm)
 }
 
+/// The valid entity with the lowest `score` (`[B, L]`, one per entity of
+/// each row; absent entities never win): its score `[B]`, its index, and
+/// whether any entity was valid (`present`, `[B, 1]`, 0 or 1).
+struct Lowest {
+    score: Tensor,
+    idx: Tensor,
+    present: Tensor,
+}
+
+impl Lowest {
+    fn of(score: &Tensor, valid: &Tensor) -> Self {
+        let (score, idx) = score.masked_fill(&valid.logical_not(), ABSENT).min_dim(1, false);
+        let present = score.lt(ABSENT / 2.0).to_kind(Kind::Float).unsqueeze(-1);
+        Self { score, idx, present }
+    }
+
+    /// The chosen entity's row of `x` (`[B, L, k]` → `[B, k]`).
+    fn take(&self, x: &Tensor) -> Tensor {
+        let (b, k) = (x.size()[0], x.size()[2]);
+        x.gather(1, &self.idx.view([b, 1, 1]).expand([b, 1, k], false), false).squeeze_dim(1)
+    }
+}
+
 /// Nearest valid entity of `rows` (`[B, L, F]` in metres, columns
 /// `[dx, dy, vx, vy, radius, ..]`, relative to the ego robot at the origin)
 /// → `[B, 6]`: relative position, relative velocity, proximity, present.
@@ -94,16 +117,13 @@ fn nearest(rows: &Tensor, valid: &Tensor, own_vel: &Tensor, own_radius: &Tensor,
         return Tensor::zeros([b, 6], (Kind::Float, rows.device()));
     }
     let pos = rows.narrow(-1, 0, 2);
-    let dist = pos.square().sum_dim_intlist(-1, false, Kind::Float).sqrt();
-    let dist = dist.masked_fill(&valid.logical_not(), ABSENT);
-    let (d, idx) = dist.min_dim(1, false);
-    let row = rows.gather(1, &idx.view([b, 1, 1]).expand([b, 1, rows.size()[2]], false), false).squeeze_dim(1);
-    let present = d.lt(ABSENT / 2.0).to_kind(Kind::Float).unsqueeze(-1);
+    let near = Lowest::of(&pos.square().sum_dim_intlist(-1, false, Kind::Float).sqrt(), valid);
+    let row = near.take(rows);
     let rel_pos = row.narrow(-1, 0, 2) / s.near;
     let rel_vel = (row.narrow(-1, 2, 2) - own_vel) / s.speed;
-    let surface = d.unsqueeze(-1) - row.narrow(-1, 4, 1) - own_radius;
+    let surface = near.score.unsqueeze(-1) - row.narrow(-1, 4, 1) - own_radius;
     let prox = (surface / -PROXIMITY_RANGE + 1.0).clamp(0.0, 1.0);
-    Tensor::cat(&[rel_pos, rel_vel, prox, present.shallow_clone()], -1) * &present
+    Tensor::cat(&[rel_pos, rel_vel, prox, near.present.shallow_clone()], -1) * &near.present
 }
 
 /// The valid entity of `rows` (as in [`nearest`]) that comes closest to
@@ -122,12 +142,11 @@ fn threat(rows: &Tensor, valid: &Tensor, own_vel: &Tensor, own_radius: &Tensor, 
     let t = (-(&pos * &vel).sum_dim_intlist(-1, true, Kind::Float) / speed_sq.clamp_min(1e-9)).clamp(0.0, THREAT_HORIZON);
     let closest =
         (&pos + &vel * &t).square().sum_dim_intlist(-1, true, Kind::Float).sqrt() - rows.narrow(-1, 4, 1) - own_radius.unsqueeze(1);
-    let score = closest.squeeze_dim(-1).masked_fill(&valid.logical_not(), ABSENT);
-    let (d, idx) = score.min_dim(1, false);
-    let pick = |x: &Tensor| x.gather(1, &idx.view([b, 1, 1]).expand([b, 1, x.size()[2]], false), false).squeeze_dim(1);
-    let present = d.lt(ABSENT / 2.0).to_kind(Kind::Float).unsqueeze(-1);
-    let prox = (d.unsqueeze(-1) / -PROXIMITY_RANGE + 1.0).clamp(0.0, 1.0);
-    Tensor::cat(&[pick(&pos) / s.near, pick(&vel) / s.speed, prox, pick(&t) / THREAT_HORIZON, present.shallow_clone()], -1) * &present
+    let worst = Lowest::of(&closest.squeeze_dim(-1), valid);
+    let prox = (worst.score.unsqueeze(-1) / -PROXIMITY_RANGE + 1.0).clamp(0.0, 1.0);
+    let parts =
+        [worst.take(&pos) / s.near, worst.take(&vel) / s.speed, prox, worst.take(&t) / THREAT_HORIZON, worst.present.shallow_clone()];
+    Tensor::cat(&parts, -1) * &worst.present
 }
 
 /// Rescales a batch and computes the explicit local features of `kind`.
