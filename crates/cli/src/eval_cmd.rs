@@ -44,7 +44,8 @@ pub struct EvalArgs {
     /// velocity; `orca` drives straight to the policy's targets with ORCA,
     /// the local head unused (the learned allocation alone); `head` the
     /// local head alone, without the shield a policy was trained with
-    /// (`[train.shield]`). ORCA's parameters: the config's
+    /// (`[train.shield]`); `stop-idle` the local head, robots with no target
+    /// left standing still. ORCA's parameters: the config's
     /// `[baselines.orca]`. Repeatable.
     #[arg(long, value_enum)]
     local: Vec<LocalArg>,
@@ -71,6 +72,8 @@ enum LocalArg {
     /// The local head's velocities to the env as they are: a policy trained
     /// with `[train.shield]` without its shield.
     Head,
+    /// The local head, robots with no target left standing still.
+    StopIdle,
 }
 
 /// How one checkpoint's row is played: as trained, or changed at inference.
@@ -82,11 +85,12 @@ enum Variant {
 }
 
 /// Row-key suffixes of the variants, and what the table label adds.
-const VARIANTS: [(Variant, &str, &str); 4] = [
+const VARIANTS: [(Variant, &str, &str); 5] = [
     (Variant::NoHypergraph, " (no G*)", " without G*"),
     (Variant::Local(LocalArg::Shield), " (ORCA shield)", " + ORCA shield"),
     (Variant::Local(LocalArg::Orca), " (ORCA local)", ", ORCA local planner"),
     (Variant::Local(LocalArg::Head), " (no shield)", ", local head without a shield"),
+    (Variant::Local(LocalArg::StopIdle), " (idle stop)", ", robots without a target standing still"),
 ];
 
 /// Marks the row key of a policy trained with `[train.shield]`: `hyper-samarl+shield`.
@@ -252,6 +256,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
                     Variant::Local(LocalArg::Shield) => hsam_train::Local::Shield(exp.baselines.orca.clone()),
                     Variant::Local(LocalArg::Orca) => hsam_train::Local::Orca(exp.baselines.orca.clone()),
                     Variant::Local(LocalArg::Head) => hsam_train::Local::Policy,
+                    Variant::Local(LocalArg::StopIdle) => hsam_train::Local::StopIdle,
                     Variant::AsTrained | Variant::NoHypergraph => p.meta.train.local(),
                 };
                 rows.play(&format!("{key}{}", variant.suffix()), exp, Player::Learned(&*p), &seeds, &pool, &bar)?;

@@ -1,8 +1,9 @@
 //! `hsam bench learn`: the learning benchmark. Trains `--seeds` runs of a
 //! method (side by side, one libtorch thread each, as `hsam train`
 //! subprocesses; a run already in OUT resumes, a finished one is kept),
-//! evaluates every final checkpoint and the classical baselines on the same
-//! test scenarios, and writes per-seed and pooled results.
+//! evaluates every final checkpoint (or each run's last `--checkpoints K`)
+//! and the classical baselines on the same test scenarios, and writes
+//! per-seed and pooled results.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -10,7 +11,7 @@ use std::process::Command;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use hsam_baselines::Method;
-use hsam_eval::{EpisodeMetrics, Split, Stat, Summary, scenario_seeds};
+use hsam_eval::{Split, Stat, Summary, scenario_seeds};
 use hsam_policy::LearnedMethod;
 use serde::Serialize;
 
@@ -46,6 +47,15 @@ pub struct LearnBenchArgs {
     /// Classical methods evaluated on the same scenarios (repeatable).
     #[arg(long = "baseline", default_values_t = [Method::GreedyOrca, Method::RtaOrca])]
     baselines: Vec<Method>,
+    /// Checkpoints evaluated per seed: its last K (the final one and the
+    /// K − 1 snapshots before it, one per `[train] checkpoint_every`
+    /// iterations; the runs are trained with `--snapshots`). A seed's row
+    /// and the pooled row pool their episodes: a policy's collision rate
+    /// moves by ±0.03–0.05 from one checkpoint to the next
+    /// (results/proximity/README.md), so one final checkpoint per seed is
+    /// one draw of it.
+    #[arg(long, default_value_t = 1)]
+    checkpoints: usize,
     /// Training runs at once.
     #[arg(long, default_value_t = 2)]
     jobs: usize,
@@ -64,6 +74,15 @@ pub struct RunRow {
     /// Mean over the last 5 logged iterations.
     pub local_explained_variance: f64,
     pub macro_explained_variance: f64,
+    /// The seed's evaluated checkpoints, their episodes pooled in `result`.
+    pub checkpoints: Vec<CheckpointRow>,
+    pub result: Summary,
+}
+
+/// One evaluated checkpoint of a run.
+#[derive(Clone, Debug, Serialize)]
+pub struct CheckpointRow {
+    pub env_steps: u64,
     pub result: Summary,
 }
 
@@ -73,6 +92,8 @@ pub struct LearnReport {
     pub method: String,
     pub init: String,
     pub steps: u64,
+    /// Checkpoints per seed (`--checkpoints`).
+    pub checkpoints_per_seed: usize,
     pub test_episodes: usize,
     pub eval_seed: u64,
     pub runs: Vec<RunRow>,
@@ -90,6 +111,9 @@ fn train_run(a: &LearnBenchArgs, seed: u64, dir: &Path) -> Result<()> {
     let exe = std::env::current_exe().context("cannot find the hsam executable")?;
     let mut cmd = Command::new(exe);
     cmd.arg("train").args(["--steps", &a.steps.to_string(), "--threads", "1", "--quiet"]);
+    if a.checkpoints > 1 {
+        cmd.arg("--snapshots");
+    }
     if dir.join("checkpoint.json").exists() {
         cmd.arg("--resume").arg(dir);
     } else {
@@ -108,6 +132,32 @@ fn train_run(a: &LearnBenchArgs, seed: u64, dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The checkpoint directories to evaluate for a run: the run itself, or its
+/// last `k` snapshots (`hsam train --snapshots`, the last one its final
+/// checkpoint).
+fn checkpoint_dirs(run: &Path, k: usize, steps: u64) -> Result<Vec<PathBuf>> {
+    if k == 1 {
+        return Ok(vec![run.to_path_buf()]);
+    }
+    let snapshots = run.join("snapshots");
+    let mut dirs: Vec<PathBuf> = match std::fs::read_dir(&snapshots) {
+        Ok(entries) => entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.join("checkpoint.json").exists()).collect(),
+        Err(_) => Vec::new(),
+    };
+    dirs.sort();
+    let found = dirs.len();
+    // Snapshots of env steps past the budget (a run trained further before) are not this benchmark's.
+    dirs.retain(|d| read_checkpoint_meta(d).is_ok_and(|m| m.state.env_steps <= steps));
+    if dirs.len() < k {
+        bail!(
+            "--checkpoints {k}: {} has {} snapshots up to {steps} env steps ({found} in all), {k} needed; a run trained without --snapshots has none (train it again into an empty directory)",
+            snapshots.display(),
+            dirs.len()
+        );
+    }
+    Ok(dirs.split_off(dirs.len() - k))
+}
+
 fn tail_mean(rows: &[LogRow], pick: impl Fn(&LogRow) -> Option<f64>) -> f64 {
     let v: Vec<f64> = rows.iter().rev().take(5).filter_map(pick).filter(|x| x.is_finite()).collect();
     if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
@@ -118,8 +168,13 @@ fn cell(s: &Stat, digits: usize) -> String {
 }
 
 fn markdown(r: &LearnReport) -> String {
+    let per_seed = if r.checkpoints_per_seed > 1 {
+        format!(", each seed's last {} checkpoints pooled", r.checkpoints_per_seed)
+    } else {
+        String::new()
+    };
     let mut out = format!(
-        "# Learning benchmark: {} ({}) on {}, {} env steps, {} test episodes (base seed {})\n\n",
+        "# Learning benchmark: {} ({}) on {}, {} env steps, {} test episodes (base seed {}){per_seed}\n\n",
         r.method, r.init, r.config, r.steps, r.test_episodes, r.eval_seed
     );
     out.push_str("| run | AS | SS | success | collision | coll. ped. | coll. robot | timeout | EV local | EV macro | train s |\n");
@@ -151,12 +206,29 @@ fn markdown(r: &LearnReport) -> String {
         let label = b.method.parse::<Method>().map_or(b.method.as_str(), |m| m.label());
         out.push_str(&line(label, b, None));
     }
+    if r.checkpoints_per_seed > 1 {
+        out.push_str("\nPer checkpoint (env steps: AS / SS / collision rate):\n\n");
+        for run in &r.runs {
+            let cells: Vec<String> = run
+                .checkpoints
+                .iter()
+                .map(|c| {
+                    format!(
+                        "{}: {:.1} / {:.1} / {:.3}",
+                        c.env_steps, c.result.allocation_score.mean, c.result.social_score.mean, c.result.collision_rate.mean
+                    )
+                })
+                .collect();
+            out.push_str(&format!("- seed {}: {}\n", run.seed, cells.join("; ")));
+        }
+        out.push_str("\nA seed's CI treats its checkpoints' episodes as independent; they replay the same scenarios, so it is narrower than the spread over scenarios alone.\n");
+    }
     out
 }
 
 pub fn learn(a: LearnBenchArgs) -> Result<()> {
-    if a.seeds == 0 || a.jobs == 0 || a.episodes == 0 || a.steps == 0 {
-        bail!("--seeds, --jobs, --episodes and --steps: expected at least 1");
+    if a.seeds == 0 || a.jobs == 0 || a.episodes == 0 || a.steps == 0 || a.checkpoints == 0 {
+        bail!("--seeds, --jobs, --episodes, --steps and --checkpoints: expected at least 1");
     }
     let exp = Experiment::load(&a.config)?;
     let dirs: Vec<(u64, PathBuf)> = (0..a.seeds).map(|s| (s, a.out.join(format!("seed-{s}")))).collect();
@@ -167,15 +239,23 @@ pub fn learn(a: LearnBenchArgs) -> Result<()> {
             handles.into_iter().try_for_each(|h| h.join().map_err(|_| anyhow::anyhow!("a training thread panicked"))?)
         })?;
     }
-    // Evaluate every final checkpoint (on all cores) and the baselines on the same test scenarios.
+    // Evaluate every run's checkpoints (on all cores) and the baselines on the same test scenarios.
     let seeds = scenario_seeds(Split::Test, a.eval_seed, a.episodes);
     let pool = crate::eval_cmd::pool(None)?;
-    let evals: Vec<Result<Vec<EpisodeMetrics>>> =
-        dirs.iter().map(|(_, d)| Ok(hsam_train::evaluate_policy(&load_policy(d)?, &exp.sim, &seeds, &pool, &|| {})?)).collect();
     let mut runs = Vec::new();
     let mut pooled = Vec::new();
-    for ((seed, dir), eps) in dirs.iter().zip(evals) {
-        let eps = eps?;
+    for (seed, dir) in &dirs {
+        let mut checkpoints = Vec::new();
+        let mut eps = Vec::new();
+        for d in checkpoint_dirs(dir, a.checkpoints, a.steps)? {
+            let policy = load_policy(&d)?;
+            let played = hsam_train::evaluate_policy(&policy, &exp.sim, &seeds, &pool, &|| {})?;
+            checkpoints.push(CheckpointRow {
+                env_steps: policy.meta.state.env_steps,
+                result: Summary::of(a.method.name(), &exp.sim.name, &played),
+            });
+            eps.extend(played);
+        }
         let rows = read_log(&dir.join("train_log.csv"), u64::MAX)?;
         let mut prev = 0u64;
         let mut train_seconds = 0.0;
@@ -183,14 +263,14 @@ pub fn learn(a: LearnBenchArgs) -> Result<()> {
             train_seconds += (r.env_steps - prev) as f64 / r.sps;
             prev = r.env_steps;
         }
-        let s = Summary::of(a.method.name(), &exp.sim.name, &eps);
         runs.push(RunRow {
             seed: *seed,
             env_steps: rows.last().map_or(0, |r| r.env_steps),
             train_seconds,
             local_explained_variance: tail_mean(&rows, |r| Some(r.explained_variance)),
             macro_explained_variance: tail_mean(&rows, |r| r.macro_explained_variance),
-            result: s,
+            checkpoints,
+            result: Summary::of(a.method.name(), &exp.sim.name, &eps),
         });
         pooled.extend(eps);
     }
@@ -205,6 +285,7 @@ pub fn learn(a: LearnBenchArgs) -> Result<()> {
         method: a.method.name().to_string(),
         init: a.init.to_string(),
         steps: a.steps,
+        checkpoints_per_seed: a.checkpoints,
         test_episodes: a.episodes,
         eval_seed: a.eval_seed,
         runs,

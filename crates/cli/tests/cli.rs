@@ -432,6 +432,48 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     assert!(o.status.success() && err.contains("already trained"), "{err}");
     let again: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("learn.json")).unwrap()).unwrap();
     assert_eq!(again["pooled"], json["pooled"]);
+    // Runs trained without snapshots have one checkpoint to offer.
+    let mut more = args.to_vec();
+    more.extend(["--checkpoints", "2"]);
+    let o = hsam(&more);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("--checkpoints 2") && err.contains("0 snapshots") && !err.contains("panicked"), "{err}");
+
+    // The last two checkpoints of each seed (two iterations, snapshots kept), pooled.
+    let out = dir.path().join("learn-last2");
+    let last2 = [
+        "bench",
+        "learn",
+        "--config",
+        c,
+        "--method",
+        "mlp-samarl",
+        "--steps",
+        "64",
+        "--seeds",
+        "1",
+        "--episodes",
+        "2",
+        "--checkpoints",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let o = hsam(&last2);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(stdout.contains("last 2 checkpoints pooled") && stdout.contains("- seed 0: 32: "), "{stdout}");
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("learn.json")).unwrap()).unwrap();
+    let steps: Vec<u64> = json["runs"][0]["checkpoints"].as_array().unwrap().iter().map(|c| c["env_steps"].as_u64().unwrap()).collect();
+    assert_eq!(steps, [32, 64]);
+    assert_eq!(json["pooled"]["episodes"], 4);
+    assert_eq!(json["runs"][0]["checkpoints"][1]["result"]["episodes"], 2);
+    let mut three = last2.to_vec();
+    let k = three.iter().position(|a| *a == "--checkpoints").unwrap() + 1;
+    three[k] = "3";
+    let o = hsam(&three);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("has 2 snapshots up to 64 env steps"), "{err}");
 }
 
 /// `hsam bench train` on a tiny config: one JSON record per method and

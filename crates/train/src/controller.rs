@@ -79,6 +79,12 @@ pub enum Local {
     /// learned allocation alone, navigated as Greedy-ORCA navigates
     /// (`hsam eval --local orca`).
     Orca(OrcaPlannerConfig),
+    /// The local head's velocities, except that a robot with no target left
+    /// (none, or its target visited; under exclusive targets, when fewer
+    /// POIs remain than robots) stands still, as a classical controller's
+    /// robot does with no POI to drive to (ours, not in the paper; `hsam
+    /// eval --local stop-idle`).
+    StopIdle,
 }
 
 /// One episode's state inside a [`LearnedController`].
@@ -185,9 +191,20 @@ impl BatchController for LearnedController<'_> {
                 Local::Policy => {}
                 Local::Shield(_) => self.planner.shield(env, &mut action.velocities),
                 Local::Orca(_) => self.planner.plan(env, &action.targets, &mut action.velocities),
+                Local::StopIdle => stop_idle(env, &action.targets, &mut action.velocities),
             }
         }
         Ok(())
+    }
+}
+
+/// Zero velocity for every robot with no unvisited target (`targets[i]`, a
+/// decision of this step, else the robot's own).
+fn stop_idle(env: &Env, targets: &[Option<usize>], velocities: &mut [DVec2]) {
+    for ((r, t), v) in env.robots().iter().zip(targets).zip(velocities) {
+        if t.or(r.target).is_none_or(|t| env.pois()[t].visited_by.is_some()) {
+            *v = DVec2::ZERO;
+        }
     }
 }
 

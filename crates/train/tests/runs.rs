@@ -308,6 +308,50 @@ fn orca_velocity_sources_wrap_the_policy() {
     }
 }
 
+/// `Local::StopIdle` keeps the policy's targets and the velocities of robots
+/// with an unvisited target, and stands the others still: at every step of
+/// whole episodes with more robots than POIs (exclusive targets leave one
+/// robot without a target from the start).
+#[test]
+fn stop_idle_stands_only_robots_without_a_target_still() {
+    use hsam_sim::{Action, Controller, DVec2};
+    use hsam_train::{ActionMode, LearnedController, Local};
+    let cfg = sim(1);
+    let (p, tc) = small();
+    let mut t = Trainer::new(cfg.clone(), p, tc, LearnedMethod::HyperSamarl, 8, Device::Cpu).unwrap();
+    t.iterate().unwrap();
+    let (mut idle_steps, mut moving_steps) = (0, 0);
+    for seed in [3u64, 4] {
+        let mut env = Env::new(cfg.clone(), seed).unwrap();
+        let mut policy = LearnedController::new(&t.net, ActionMode::Deterministic, Device::Cpu);
+        let mut wrapped = LearnedController::new(&t.net, ActionMode::Deterministic, Device::Cpu).with_local(Local::StopIdle);
+        Controller::reset(&mut policy, &env, seed).unwrap();
+        Controller::reset(&mut wrapped, &env, seed).unwrap();
+        while !env.is_done() {
+            let n = env.robots().len();
+            let (mut a, mut b) = (Action::zeros(n), Action::zeros(n));
+            policy.act(&env, &mut a).unwrap();
+            wrapped.act(&env, &mut b).unwrap();
+            assert_eq!(a.targets, b.targets);
+            for i in 0..n {
+                let target = a.targets[i].or(env.robots()[i].target).filter(|&t| env.pois()[t].visited_by.is_none());
+                if target.is_some() {
+                    assert_eq!(b.velocities[i], a.velocities[i], "seed {seed}, robot {i}");
+                    moving_steps += 1;
+                } else {
+                    assert_eq!(b.velocities[i], DVec2::ZERO, "seed {seed}, robot {i}");
+                    idle_steps += usize::from(a.velocities[i] != DVec2::ZERO);
+                }
+            }
+            env.step(&b).unwrap();
+        }
+    }
+    assert!(
+        idle_steps > 5 && moving_steps > 5,
+        "idle robot-steps the head would have moved {idle_steps}, robot-steps with a target {moving_steps}"
+    );
+}
+
 #[test]
 fn a_policy_trained_with_a_shield_is_evaluated_with_it() {
     use hsam_baselines::planner::OrcaPlannerConfig;
