@@ -402,24 +402,17 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
         assert!(!o.status.success() && err.contains(needle) && !err.contains("panicked"), "{err}");
     }
 
+    // `bench learn` of mlp-samarl on the tiny config, 2 test episodes, STEPS env steps per seed.
+    let learn = |out: &Path, steps: &'static str, seeds: &'static str, extra: &[&'static str]| -> Vec<String> {
+        let mut a = vec!["bench", "learn", "--config", c, "--method", "mlp-samarl", "--steps", steps, "--seeds", seeds, "--episodes", "2"];
+        a.extend(extra);
+        a.extend(["--out", out.to_str().unwrap()]);
+        a.into_iter().map(String::from).collect()
+    };
+    let run = |args: &[String]| hsam(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let out = dir.path().join("learn");
-    let args = [
-        "bench",
-        "learn",
-        "--config",
-        c,
-        "--method",
-        "mlp-samarl",
-        "--steps",
-        "32",
-        "--seeds",
-        "2",
-        "--episodes",
-        "2",
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    let o = hsam(&args);
+    let args = learn(&out, "32", "2", &[]);
+    let o = run(&args);
     let (stdout, err) = text(&o);
     assert!(o.status.success(), "{err}");
     assert!(stdout.contains("| seed 1 |") && stdout.contains("| **pooled** |") && stdout.contains("| Greedy-ORCA |"), "{stdout}");
@@ -427,39 +420,19 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     assert_eq!(json["runs"].as_array().unwrap().len(), 2);
     assert_eq!(json["pooled"]["episodes"], 4);
     // A second call keeps the finished runs and evaluates them again, identically.
-    let o = hsam(&args);
+    let o = run(&args);
     let err = text(&o).1;
     assert!(o.status.success() && err.contains("already trained"), "{err}");
     let again: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("learn.json")).unwrap()).unwrap();
     assert_eq!(again["pooled"], json["pooled"]);
     // Runs trained without snapshots have one checkpoint to offer.
-    let mut more = args.to_vec();
-    more.extend(["--checkpoints", "2"]);
-    let o = hsam(&more);
+    let o = run(&learn(&out, "32", "2", &["--checkpoints", "2"]));
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("--checkpoints 2") && err.contains("0 snapshots") && !err.contains("panicked"), "{err}");
 
     // The last two checkpoints of each seed (two iterations, snapshots kept), pooled.
     let out = dir.path().join("learn-last2");
-    let last2 = [
-        "bench",
-        "learn",
-        "--config",
-        c,
-        "--method",
-        "mlp-samarl",
-        "--steps",
-        "64",
-        "--seeds",
-        "1",
-        "--episodes",
-        "2",
-        "--checkpoints",
-        "2",
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    let o = hsam(&last2);
+    let o = run(&learn(&out, "64", "1", &["--checkpoints", "2"]));
     let (stdout, err) = text(&o);
     assert!(o.status.success(), "{err}");
     assert!(stdout.contains("last 2 checkpoints pooled") && stdout.contains("- seed 0: 32: "), "{stdout}");
@@ -468,10 +441,7 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     assert_eq!(steps, [32, 64]);
     assert_eq!(json["pooled"]["episodes"], 4);
     assert_eq!(json["runs"][0]["checkpoints"][1]["result"]["episodes"], 2);
-    let mut three = last2.to_vec();
-    let k = three.iter().position(|a| *a == "--checkpoints").unwrap() + 1;
-    three[k] = "3";
-    let o = hsam(&three);
+    let o = run(&learn(&out, "64", "1", &["--checkpoints", "3"]));
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("has 2 snapshots up to 64 env steps"), "{err}");
 }
