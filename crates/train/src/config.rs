@@ -26,6 +26,12 @@ pub struct TrainConfig {
     /// Adam learning rate, actors and critics (paper: 5e-4).
     #[serde(default = "d_lr")]
     pub learning_rate: f64,
+    /// Anneal the learning rate linearly from `learning_rate` to 0 over
+    /// `total_steps` (CleanRL's `anneal_lr`; default off: the paper gives a
+    /// constant 5e-4). Each iteration's rate follows from the env steps
+    /// before it, so `--steps` on resume re-stretches what is left.
+    #[serde(default)]
+    pub anneal_lr: bool,
     /// Adam epsilon.
     #[serde(default = "d_adam_eps")]
     pub adam_eps: f64,
@@ -156,6 +162,7 @@ impl Default for TrainConfig {
             num_envs: d_envs(),
             num_steps: d_steps(),
             learning_rate: d_lr(),
+            anneal_lr: false,
             adam_eps: d_adam_eps(),
             update_epochs: d_epochs(),
             num_minibatches: d_minibatches(),

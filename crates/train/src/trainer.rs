@@ -244,6 +244,7 @@ impl Trainer {
     pub fn iterate(&mut self) -> Result<IterationStats, TrainError> {
         self.iteration += 1;
         let start = Instant::now();
+        self.opt.lr = learning_rate(&self.train, self.env_steps);
         // 1. Rollout (rollout.rs).
         let episodes_ended = self.rollout()?;
         let rollout_s = start.elapsed().as_secs_f64();
@@ -488,10 +489,29 @@ impl LoadedPolicy {
     }
 }
 
+/// Adam's learning rate for an iteration that starts after `env_steps`.
+fn learning_rate(train: &TrainConfig, env_steps: u64) -> f64 {
+    if train.anneal_lr {
+        train.learning_rate * (1.0 - env_steps as f64 / train.total_steps.max(1) as f64).max(0.0)
+    } else {
+        train.learning_rate
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::gae::{Transition, gae};
+
+    #[test]
+    fn an_annealed_learning_rate_falls_linearly_to_zero_over_the_budget() {
+        let constant = TrainConfig { learning_rate: 4e-4, total_steps: 1000, ..TrainConfig::default() };
+        let annealed = TrainConfig { anneal_lr: true, ..constant.clone() };
+        for (steps, rate) in [(0, 4e-4), (250, 3e-4), (900, 4e-5), (1000, 0.0), (1200, 0.0)] {
+            assert_eq!(learning_rate(&constant, steps), 4e-4);
+            assert!((learning_rate(&annealed, steps) - rate).abs() < 1e-12, "{steps}: {}", learning_rate(&annealed, steps));
+        }
+    }
 
     #[test]
     fn the_time_limit_ends_the_return_unless_bootstrapping_is_asked_for() {

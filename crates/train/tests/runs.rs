@@ -250,6 +250,28 @@ fn parallel_evaluation_equals_chunks_played_in_sequence() {
     }
 }
 
+/// `anneal_lr`: the first iteration runs at the full rate (the same
+/// weights as without annealing), the second at half of it (different
+/// weights), and at the budget the rate is 0: the network stops moving.
+#[test]
+fn an_annealed_run_stops_moving_at_its_budget() {
+    let (p, mut t) = small();
+    t.anneal_lr = true;
+    t.total_steps = 2 * (t.num_envs * t.num_steps) as u64;
+    let network = |tr: &Trainer| weights(tr).into_iter().filter(|(n, _)| n.starts_with(hsam_train::MODEL_PREFIX)).collect::<Vec<_>>();
+    let mut annealed = Trainer::new(sim(3), p.clone(), t.clone(), LearnedMethod::MlpSamarl, 2, Device::Cpu).unwrap();
+    let mut constant = Trainer::new(sim(3), p, TrainConfig { anneal_lr: false, ..t }, LearnedMethod::MlpSamarl, 2, Device::Cpu).unwrap();
+    annealed.iterate().unwrap();
+    constant.iterate().unwrap();
+    assert_eq!(network(&annealed), network(&constant));
+    annealed.iterate().unwrap();
+    constant.iterate().unwrap();
+    assert_ne!(network(&annealed), network(&constant));
+    let at_budget = network(&annealed);
+    annealed.iterate().unwrap();
+    assert_eq!(network(&annealed), at_budget);
+}
+
 /// `local_ent_coef` weighs the local level's entropy alone: equal to
 /// `ent_coef` it is the run without it, bit for bit; zero changes the run.
 #[test]
