@@ -133,29 +133,34 @@ fn train_run(a: &LearnBenchArgs, seed: u64, dir: &Path) -> Result<()> {
 }
 
 /// The checkpoint directories to evaluate for a run: the run itself, or its
-/// last `k` snapshots (`hsam train --snapshots`, the last one its final
-/// checkpoint).
+/// last `k` snapshots (`hsam train --snapshots`) up to the one that reached
+/// `steps` (its final checkpoint when the run was trained for `steps`; a
+/// run trained further before keeps its later snapshots out).
 fn checkpoint_dirs(run: &Path, k: usize, steps: u64) -> Result<Vec<PathBuf>> {
     if k == 1 {
         return Ok(vec![run.to_path_buf()]);
     }
     let snapshots = run.join("snapshots");
-    let mut dirs: Vec<PathBuf> = match std::fs::read_dir(&snapshots) {
-        Ok(entries) => entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.join("checkpoint.json").exists()).collect(),
-        Err(_) => Vec::new(),
-    };
-    dirs.sort();
-    let found = dirs.len();
-    // Snapshots of env steps past the budget (a run trained further before) are not this benchmark's.
-    dirs.retain(|d| read_checkpoint_meta(d).is_ok_and(|m| m.state.env_steps <= steps));
-    if dirs.len() < k {
+    let mut found: Vec<(u64, PathBuf)> = Vec::new();
+    if let Ok(entries) = std::fs::read_dir(&snapshots) {
+        for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
+            if let Ok(meta) = read_checkpoint_meta(&path) {
+                found.push((meta.state.env_steps, path));
+            }
+        }
+    }
+    found.sort();
+    if let Some(end) = found.iter().position(|(s, _)| *s >= steps) {
+        found.truncate(end + 1);
+    }
+    if found.len() < k {
         bail!(
-            "--checkpoints {k}: {} has {} snapshots up to {steps} env steps ({found} in all), {k} needed; a run trained without --snapshots has none (train it again into an empty directory)",
+            "--checkpoints {k}: {} has {} snapshots up to {steps} env steps, {k} needed; a run trained without --snapshots has none (train it again into an empty directory)",
             snapshots.display(),
-            dirs.len()
+            found.len()
         );
     }
-    Ok(dirs.split_off(dirs.len() - k))
+    Ok(found.split_off(found.len() - k).into_iter().map(|(_, p)| p).collect())
 }
 
 fn tail_mean(rows: &[LogRow], pick: impl Fn(&LogRow) -> Option<f64>) -> f64 {

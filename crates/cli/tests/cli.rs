@@ -444,6 +444,10 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     let o = run(&learn(&out, "64", "1", &["--checkpoints", "3"]));
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("has 2 snapshots up to 64 env steps"), "{err}");
+    // A budget between two checkpoints ends at the first that reached it (the run's final one).
+    let o = run(&learn(&out, "40", "1", &["--checkpoints", "2"]));
+    let (stdout, err) = text(&o);
+    assert!(o.status.success() && stdout.contains("- seed 0: 32: ") && stdout.contains("; 64: "), "{stdout}{err}");
 }
 
 /// `hsam bench train` on a tiny config: one JSON record per method and
