@@ -142,10 +142,14 @@ fn checkpoint_dirs(run: &Path, k: usize, steps: u64) -> Result<Vec<PathBuf>> {
     }
     let snapshots = run.join("snapshots");
     let mut found: Vec<(u64, PathBuf)> = Vec::new();
-    if let Ok(entries) = std::fs::read_dir(&snapshots) {
-        for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
-            if let Ok(meta) = read_checkpoint_meta(&path) {
-                found.push((meta.state.env_steps, path));
+    match std::fs::read_dir(&snapshots) {
+        // No snapshots: the count check below says so.
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => bail!("cannot read {}: {e}", snapshots.display()),
+        Ok(entries) => {
+            for entry in entries {
+                let path = entry.with_context(|| format!("cannot read {}", snapshots.display()))?.path();
+                found.push((read_checkpoint_meta(&path)?.state.env_steps, path));
             }
         }
     }
