@@ -122,7 +122,7 @@ class HsamParallelEnv(ParallelEnv):
         self._episode = 0
         self.render_mode = render_mode
         self.render_size = int(render_size)
-        self.possible_agents = [f"robot_{i}" for i in range(self._sim.num_robots)]
+        self.possible_agents = list(self._sim.agents)
         self.agents: list[str] = []
         self._keep = self._sim.shapes[5]
         self._observation_space = observation_space(self._sim)
@@ -150,42 +150,24 @@ class HsamParallelEnv(ParallelEnv):
             self._episode += 1
         self._sim.reset(check_seed(scenario, "options['scenario_seed']"))
         self.agents = list(self.possible_agents)
-        obs, needs = self._observe()
-        infos = {a: {"needs_decision": bool(needs[i]), "scenario_seed": self._sim.scenario_seed} for i, a in enumerate(self.agents)}
+        obs, infos, self._state = self._sim.observe_agents()
         return obs, infos
-
-    def _observe(self):
-        obs, needs, self._state = self._sim.observe()
-        return per_agent(obs, self.possible_agents), needs
 
     def step(self, actions: dict):
         if not self.agents:
             raise ValueError("step: the episode is over; call reset()")
-        targets, velocities = actions_to_arrays(actions, self.agents, self._keep)
-        rewards, terminated, truncated, events, conflicts = self._sim.step(targets, velocities)
-        obs, needs = self._observe()
-        infos = {a: {"needs_decision": bool(needs[i]), "target_conflict": bool(conflicts[i]), "events": []} for i, a in enumerate(self.agents)}
-        for robot, kind, other, distance in events:
-            event = {"type": kind, "index": other}
-            if kind == "discomfort":
-                event["distance"] = distance
-            for i, a in enumerate(self.agents):
-                if robot in (-1, i):
-                    infos[a]["events"].append(event)
-        if terminated or truncated:
+        # The extension reads actions of the plain form itself; any other form
+        # (and every mistake, named) goes through actions_to_arrays.
+        out = self._sim.step_agents(actions)
+        if out is None:
+            out = self._sim.step_agents_arrays(*actions_to_arrays(actions, self.agents, self._keep))
+        obs, rewards, terminations, truncations, infos, self._state = out
+        if self._sim.done:
             episode = json.loads(self._sim.episode_metrics_json())
             for a in self.agents:
                 infos[a]["episode"] = episode
-        agents = self.agents
-        if terminated or truncated:
             self.agents = []
-        return (
-            obs,
-            {a: float(rewards[i]) for i, a in enumerate(agents)},
-            {a: bool(terminated) for a in agents},
-            {a: bool(truncated) for a in agents},
-            infos,
-        )
+        return obs, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
         """The global state (the centralised critic's input): ``[time / t_max]``,

@@ -101,3 +101,46 @@ def test_render_returns_an_rgb_image_of_the_current_frame():
     for _ in range(8):
         obs, *_ = env.step(masked_random_actions(env, obs, rng))
     assert not np.array_equal(first, env.render())
+
+
+def test_plain_actions_fast_path_equals_the_checked_path_along_whole_episodes():
+    """parallel_env.step lets the extension read actions of the plain form
+    (dicts, int targets, float arrays) and sends any other form through
+    actions_to_arrays: both give the same episodes, and the per-agent
+    observations equal the rows of the stacked ``Sim.observe``."""
+    from hsam import _core
+    from hsam.env import actions_to_arrays, per_agent
+
+    fast, checked, stacked = (_core.Sim("3r5h10p", [], False) for _ in range(3))
+    agents = list(fast.agents)
+    keep = fast.shapes[5]
+    rng = np.random.default_rng(4)
+    steps = 0
+    for episode in range(2):
+        for sim in (fast, checked, stacked):
+            sim.reset(100 + episode)
+        obs, infos, state = fast.observe_agents()
+        assert same((obs, infos, state), checked.observe_agents())
+        o, needs, s = stacked.observe()
+        assert same(obs, per_agent(o, agents)) and same(state, s)
+        assert [infos[a]["needs_decision"] for a in agents] == list(needs)
+        while not fast.done:
+            plain = {}
+            for a in agents:
+                legal = np.flatnonzero(obs[a]["action_mask"])
+                plain[a] = {"target": int(rng.choice(legal)), "velocity": rng.uniform(-1.0, 1.0, 2)}
+            # 0-d array targets and lists of numpy floats are not the plain form.
+            other = {a: {"target": np.array(x["target"]), "velocity": list(x["velocity"])} for a, x in plain.items()}
+            assert checked.step_agents(other) is None
+            out = fast.step_agents(plain)
+            assert out is not None
+            assert same(out, checked.step_agents_arrays(*actions_to_arrays(other, agents, keep)))
+            obs, rewards, term, trunc, infos, state = out
+            r, terminated, truncated, _, conflicts = stacked.step(*actions_to_arrays(plain, agents, keep))
+            o, needs, s = stacked.observe()
+            assert same(obs, per_agent(o, agents)) and same(state, s)
+            assert [rewards[a] for a in agents] == list(r) and set(term.values()) == {terminated} and set(trunc.values()) == {truncated}
+            assert [infos[a]["target_conflict"] for a in agents] == list(conflicts)
+            assert [infos[a]["needs_decision"] for a in agents] == list(needs)
+            steps += 1
+    assert steps > 100

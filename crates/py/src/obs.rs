@@ -4,7 +4,10 @@
 
 use hsam_sim::Env;
 use hsam_sim::obs::{HUMAN_FEATURES, ObsLayout, Observation, POI_FEATURES, global_state_into, observe_into};
-use numpy::{PyArray1, PyArrayMethods};
+use numpy::ndarray::{ArrayViewD, IxDyn};
+use numpy::{Element, PyArray1, PyArrayMethods, ToPyArray};
+use pyo3::exceptions::PyRuntimeError;
+use pyo3::intern;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -140,21 +143,71 @@ impl ObsBuf {
     /// `lead`, and the global states shaped `lead[..-1] + [state_len]`.
     pub fn into_py<'py>(self, py: Python<'py>, lead: &[usize]) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
         let l = self.sizes.layout;
+        let [robots, robot_mask, humans, human_mask, pois, poi_mask, action_mask] = robot_shapes(&l);
         let shape = |rest: &[usize]| -> Vec<usize> { lead.iter().chain(rest).copied().collect() };
         let d = PyDict::new(py);
-        d.set_item("robots", PyArray1::from_vec(py, self.robots).reshape(shape(&[l.history, l.robot_capacity, l.robot_features()]))?)?;
-        d.set_item("robot_mask", PyArray1::from_vec(py, self.robot_mask).reshape(shape(&[l.history, l.robot_capacity]))?)?;
-        d.set_item("humans", PyArray1::from_vec(py, self.humans).reshape(shape(&[l.history, l.human_capacity, HUMAN_FEATURES]))?)?;
-        d.set_item("human_mask", PyArray1::from_vec(py, self.human_mask).reshape(shape(&[l.history, l.human_capacity]))?)?;
-        d.set_item("pois", PyArray1::from_vec(py, self.pois).reshape(shape(&[l.poi_capacity, POI_FEATURES]))?)?;
-        d.set_item("poi_mask", PyArray1::from_vec(py, self.poi_mask).reshape(shape(&[l.poi_capacity]))?)?;
-        d.set_item("action_mask", PyArray1::from_vec(py, self.action_mask).reshape(shape(&[l.poi_capacity + 1]))?)?;
+        d.set_item("robots", PyArray1::from_vec(py, self.robots).reshape(shape(&robots))?)?;
+        d.set_item("robot_mask", PyArray1::from_vec(py, self.robot_mask).reshape(shape(&robot_mask))?)?;
+        d.set_item("humans", PyArray1::from_vec(py, self.humans).reshape(shape(&humans))?)?;
+        d.set_item("human_mask", PyArray1::from_vec(py, self.human_mask).reshape(shape(&human_mask))?)?;
+        d.set_item("pois", PyArray1::from_vec(py, self.pois).reshape(shape(&pois))?)?;
+        d.set_item("poi_mask", PyArray1::from_vec(py, self.poi_mask).reshape(shape(&poi_mask))?)?;
+        d.set_item("action_mask", PyArray1::from_vec(py, self.action_mask).reshape(shape(&action_mask))?)?;
         let needs = PyArray1::from_vec(py, self.needs_decision).reshape(shape(&[]))?.into_any();
         let state_lead = &lead[..lead.len().saturating_sub(1)];
         let state_shape: Vec<usize> = state_lead.iter().copied().chain([l.state_len()]).collect();
         let state = PyArray1::from_vec(py, self.state).reshape(state_shape)?.into_any();
         Ok((d, needs, state))
     }
+
+    /// Robot `i`'s observation in a one-env buffer as `hsam.parallel_env`
+    /// gives it: a dict of fresh arrays, each shaped like one robot's
+    /// observation space (the same keys, dtypes and values as row `i` of
+    /// [`ObsBuf::into_py`]'s arrays).
+    pub fn robot_dict<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.sizes;
+        let [robots, robot_mask, humans, human_mask, pois, poi_mask, action_mask] = robot_shapes(&s.layout);
+        let d = PyDict::new(py);
+        d.set_item(intern!(py, "robots"), row_array(py, &self.robots, i, &robots)?)?;
+        d.set_item(intern!(py, "robot_mask"), row_array(py, &self.robot_mask, i, &robot_mask)?)?;
+        d.set_item(intern!(py, "humans"), row_array(py, &self.humans, i, &humans)?)?;
+        d.set_item(intern!(py, "human_mask"), row_array(py, &self.human_mask, i, &human_mask)?)?;
+        d.set_item(intern!(py, "pois"), row_array(py, &self.pois, i, &pois)?)?;
+        d.set_item(intern!(py, "poi_mask"), row_array(py, &self.poi_mask, i, &poi_mask)?)?;
+        d.set_item(intern!(py, "action_mask"), row_array(py, &self.action_mask, i, &action_mask)?)?;
+        Ok(d)
+    }
+
+    /// Each robot's decision flag (env-major).
+    pub fn needs_decision(&self) -> &[bool] {
+        &self.needs_decision
+    }
+
+    /// The global states, `state_len` per env.
+    pub fn state(&self) -> &[f32] {
+        &self.state
+    }
+}
+
+/// One robot's array shapes, in the order of the observation dict's keys.
+fn robot_shapes(l: &ObsLayout) -> [Vec<usize>; 7] {
+    [
+        vec![l.history, l.robot_capacity, l.robot_features()],
+        vec![l.history, l.robot_capacity],
+        vec![l.history, l.human_capacity, HUMAN_FEATURES],
+        vec![l.history, l.human_capacity],
+        vec![l.poi_capacity, POI_FEATURES],
+        vec![l.poi_capacity],
+        vec![l.poi_capacity + 1],
+    ]
+}
+
+/// Row `i` of `data` (rows of `shape`'s size, stacked) as a fresh array of `shape`.
+fn row_array<'py, T: Element + Copy>(py: Python<'py>, data: &[T], i: usize, shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
+    let n: usize = shape.iter().product();
+    let row = data.get(i * n..(i + 1) * n).ok_or_else(|| PyRuntimeError::new_err(format!("observation row {i} is outside the buffer")))?;
+    let view = ArrayViewD::from_shape(IxDyn(shape), row).map_err(|e| PyRuntimeError::new_err(format!("observation row {i}: {e}")))?;
+    Ok(view.to_pyarray(py).into_any())
 }
 
 /// Per-env scratch for [`write`].

@@ -8,8 +8,10 @@ use hsam_eval::{MetricsFold, Trajectory};
 use hsam_sim::{Action, Env, StepOutcome};
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::intern;
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::sync::PyOnceLock;
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple, PyType};
 
 use crate::act::{self, PyEvent};
 use crate::obs::{ObsBuf, Scratch, Sizes};
@@ -31,19 +33,31 @@ pub struct Sim {
     traj: Option<Trajectory>,
     /// (env id, episode number): changes at every reset.
     pub(crate) episode: (u64, u64),
+    /// `robot_0 … robot_{n-1}`, the PettingZoo agent names.
+    agents: Vec<Py<PyString>>,
+    /// The current observation (`parallel_env`'s path: one env's buffer, reused).
+    buf: ObsBuf,
 }
+
+/// What `parallel_env.step` returns, and the global state:
+/// `(observations, rewards, terminations, truncations, infos, state)`.
+type AgentStep<'py> =
+    (Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyAny>);
 
 #[pymethods]
 impl Sim {
     /// `config`: a shipped name or a TOML path; `overrides`: (dotted field,
     /// value) pairs; `record`: keep the episode's frames for `render`.
     #[new]
-    fn new(config: &str, overrides: &Bound<'_, PyAny>, record: bool) -> PyResult<Self> {
+    fn new(py: Python<'_>, config: &str, overrides: &Bound<'_, PyAny>, record: bool) -> PyResult<Self> {
         let file = crate::config::load(config, &overrides::extract(overrides)?).map_err(PyValueError::new_err)?;
         let env = Env::new(file.sim, 0).map_err(|e| PyValueError::new_err(e.to_string()))?;
         let n = env.robots().len();
+        let sizes = Sizes::new(&env);
         Ok(Self {
-            sizes: Sizes::new(&env),
+            sizes,
+            agents: (0..n).map(|i| PyString::new(py, &format!("robot_{i}")).unbind()).collect(),
+            buf: ObsBuf::new(sizes, 1),
             scratch: Scratch::default(),
             action: Action::zeros(n),
             outcome: StepOutcome::default(),
@@ -107,6 +121,54 @@ impl Sim {
             act::events(&self.outcome.events),
             PyArray1::from_slice(py, &self.conflicts),
         ))
+    }
+
+    /// `parallel_env.reset`'s `(observations, infos, state)`: each agent's
+    /// observation dict and `{"needs_decision", "scenario_seed"}`.
+    fn observe_agents<'py>(&mut self, py: Python<'py>) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>, Bound<'py, PyAny>)> {
+        self.observe_into_buf();
+        let (obs, infos) = (PyDict::new(py), PyDict::new(py));
+        for (i, name) in self.agents.iter().enumerate() {
+            let name = name.bind(py);
+            obs.set_item(name, self.buf.robot_dict(py, i)?)?;
+            let info = PyDict::new(py);
+            info.set_item(intern!(py, "needs_decision"), self.buf.needs_decision()[i])?;
+            info.set_item(intern!(py, "scenario_seed"), self.env.seed())?;
+            infos.set_item(name, info)?;
+        }
+        Ok((obs, infos, PyArray1::from_slice(py, self.buf.state()).into_any()))
+    }
+
+    /// `parallel_env.step` on `actions` when every entry has the plain form
+    /// (`{agent: {"target": int, "velocity": float array or list of 2}}`,
+    /// every agent, targets in range); `None` otherwise, and
+    /// `hsam.env.actions_to_arrays` checks them (naming any mistake) for
+    /// [`Sim::step_agents_arrays`]. Both paths give the same values.
+    fn step_agents<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Option<AgentStep<'py>>> {
+        match self.plain_actions(py, actions)? {
+            Some((targets, velocities)) => self.step_then_observe(py, &targets, &velocities).map(Some),
+            None => Ok(None),
+        }
+    }
+
+    /// `parallel_env.step` on checked `targets` (`[robots]` int64) and
+    /// `velocities` (`[robots, 2]` float64).
+    fn step_agents_arrays<'py>(
+        &mut self,
+        py: Python<'py>,
+        targets: PyReadonlyArray1<'py, i64>,
+        velocities: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<AgentStep<'py>> {
+        let n = self.sizes.robots;
+        let targets = flat(&targets, &[n], "targets")?;
+        let velocities = flat(&velocities, &[n, 2], "velocities")?;
+        self.step_then_observe(py, &targets, &velocities)
+    }
+
+    /// The agent names, `robot_0 … robot_{n-1}`.
+    #[getter]
+    fn agents(&self, py: Python<'_>) -> Vec<Py<PyString>> {
+        self.agents.iter().map(|a| a.clone_ref(py)).collect()
     }
 
     /// The current frame as an `[size, size, 3]` uint8 image.
@@ -178,6 +240,127 @@ impl Sim {
     fn targets(&self) -> Vec<Option<usize>> {
         self.env.robots().iter().map(|r| r.target).collect()
     }
+}
+
+impl Sim {
+    fn observe_into_buf(&mut self) {
+        if let Some(chunk) = self.buf.chunks().pop() {
+            crate::obs::write(&self.env, &self.sizes, &mut self.scratch, chunk);
+        }
+    }
+
+    /// One step on `targets` / `velocities` (flat, robot-major), then the
+    /// new observation, as [`AgentStep`].
+    fn step_then_observe<'py>(&mut self, py: Python<'py>, targets: &[i64], velocities: &[f64]) -> PyResult<AgentStep<'py>> {
+        if self.env.is_done() {
+            return Err(PyValueError::new_err("step: the episode is over; call reset()"));
+        }
+        act::fill(&self.env, targets, velocities, &mut self.action, &mut self.conflicts).map_err(PyValueError::new_err)?;
+        self.env.step_into(&self.action, &mut self.outcome).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        self.fold.observe(&self.env, &self.outcome);
+        if let Some(t) = &mut self.traj {
+            t.push(&self.env, Some(&self.outcome));
+        }
+        self.observe_into_buf();
+        let (obs, rewards, terminations, truncations, infos) =
+            (PyDict::new(py), PyDict::new(py), PyDict::new(py), PyDict::new(py), PyDict::new(py));
+        let mut events = Vec::with_capacity(self.agents.len());
+        for (i, name) in self.agents.iter().enumerate() {
+            let name = name.bind(py);
+            obs.set_item(name, self.buf.robot_dict(py, i)?)?;
+            rewards.set_item(name, self.outcome.rewards[i])?;
+            terminations.set_item(name, self.outcome.terminated)?;
+            truncations.set_item(name, self.outcome.truncated)?;
+            let info = PyDict::new(py);
+            info.set_item(intern!(py, "needs_decision"), self.buf.needs_decision()[i])?;
+            info.set_item(intern!(py, "target_conflict"), self.conflicts[i])?;
+            let list = PyList::empty(py);
+            info.set_item(intern!(py, "events"), &list)?;
+            events.push(list);
+            infos.set_item(name, info)?;
+        }
+        for (robot, kind, other, distance) in act::events(&self.outcome.events) {
+            let event = PyDict::new(py);
+            event.set_item(intern!(py, "type"), kind)?;
+            event.set_item(intern!(py, "index"), other)?;
+            if kind == "discomfort" {
+                event.set_item(intern!(py, "distance"), distance)?;
+            }
+            for (i, list) in events.iter().enumerate() {
+                if robot == -1 || robot == i as i64 {
+                    list.append(&event)?;
+                }
+            }
+        }
+        Ok((obs, rewards, terminations, truncations, infos, PyArray1::from_slice(py, self.buf.state()).into_any()))
+    }
+
+    /// `actions` as flat targets and velocities if every agent's entry has
+    /// the plain form (see [`Sim::step_agents`]), else `None`.
+    fn plain_actions(&self, py: Python<'_>, actions: &Bound<'_, PyAny>) -> PyResult<Option<(Vec<i64>, Vec<f64>)>> {
+        let Ok(actions) = actions.cast_exact::<PyDict>() else { return Ok(None) };
+        let n = self.agents.len();
+        if actions.len() != n {
+            return Ok(None);
+        }
+        let keep = self.sizes.layout.poi_capacity as i64;
+        let (mut targets, mut velocities) = (Vec::with_capacity(n), Vec::with_capacity(2 * n));
+        for name in &self.agents {
+            let Some(a) = actions.get_item(name.bind(py)).ok().flatten() else { return Ok(None) };
+            let Ok(a) = a.cast_exact::<PyDict>() else { return Ok(None) };
+            if a.len() != 2 {
+                return Ok(None);
+            }
+            let (Some(t), Some(v)) = (a.get_item(intern!(py, "target"))?, a.get_item(intern!(py, "velocity"))?) else { return Ok(None) };
+            let (Some(t), Some([vx, vy])) = (plain_target(py, &t)?, plain_velocity(&v)) else { return Ok(None) };
+            if !(0..=keep).contains(&t) {
+                return Ok(None);
+            }
+            targets.push(t);
+            velocities.extend([vx, vy]);
+        }
+        Ok(Some((targets, velocities)))
+    }
+}
+
+/// A target given as a Python int or a numpy integer scalar (not a bool), in i64.
+fn plain_target(py: Python<'_>, t: &Bound<'_, PyAny>) -> PyResult<Option<i64>> {
+    static NP_INTEGER: PyOnceLock<Py<PyType>> = PyOnceLock::new();
+    if t.is_exact_instance_of::<PyInt>() || (!t.is_instance_of::<PyBool>() && t.is_instance(NP_INTEGER.import(py, "numpy", "integer")?)?) {
+        return Ok(t.extract::<i64>().ok());
+    }
+    Ok(None)
+}
+
+/// A velocity given as a one-dimensional float64 or float32 array of two,
+/// or a list or tuple of two Python floats.
+fn plain_velocity(v: &Bound<'_, PyAny>) -> Option<[f64; 2]> {
+    if let Ok(a) = v.cast::<PyArray1<f64>>() {
+        let a = a.try_readonly().ok()?;
+        return match a.as_slice().ok()? {
+            &[x, y] => Some([x, y]),
+            _ => None,
+        };
+    }
+    if let Ok(a) = v.cast::<PyArray1<f32>>() {
+        let a = a.try_readonly().ok()?;
+        return match a.as_slice().ok()? {
+            &[x, y] => Some([f64::from(x), f64::from(y)]),
+            _ => None,
+        };
+    }
+    let pair = |x: Bound<'_, PyAny>, y: Bound<'_, PyAny>| -> Option<[f64; 2]> {
+        let x = x.cast_exact::<PyFloat>().ok()?.value();
+        let y = y.cast_exact::<PyFloat>().ok()?.value();
+        Some([x, y])
+    };
+    if let Ok(l) = v.cast_exact::<PyList>() {
+        return (l.len() == 2).then(|| pair(l.get_item(0).ok()?, l.get_item(1).ok()?)).flatten();
+    }
+    if let Ok(t) = v.cast_exact::<PyTuple>() {
+        return (t.len() == 2).then(|| pair(t.get_item(0).ok()?, t.get_item(1).ok()?)).flatten();
+    }
+    None
 }
 
 /// A contiguous copy of an array of the expected shape (`name` in the error).
