@@ -335,32 +335,23 @@ fn plain_target(py: Python<'_>, t: &Bound<'_, PyAny>) -> PyResult<Option<i64>> {
 /// A velocity given as a one-dimensional float64 or float32 array of two,
 /// or a list or tuple of two Python floats.
 fn plain_velocity(v: &Bound<'_, PyAny>) -> Option<[f64; 2]> {
-    if let Ok(a) = v.cast::<PyArray1<f64>>() {
-        let a = a.try_readonly().ok()?;
-        return match a.as_slice().ok()? {
-            &[x, y] => Some([x, y]),
-            _ => None,
-        };
-    }
-    if let Ok(a) = v.cast::<PyArray1<f32>>() {
-        let a = a.try_readonly().ok()?;
-        return match a.as_slice().ok()? {
-            &[x, y] => Some([f64::from(x), f64::from(y)]),
-            _ => None,
-        };
-    }
-    let pair = |x: Bound<'_, PyAny>, y: Bound<'_, PyAny>| -> Option<[f64; 2]> {
-        let x = x.cast_exact::<PyFloat>().ok()?.value();
-        let y = y.cast_exact::<PyFloat>().ok()?.value();
-        Some([x, y])
+    let from_list = || {
+        if !(v.is_exact_instance_of::<PyList>() || v.is_exact_instance_of::<PyTuple>()) || v.len().ok()? != 2 {
+            return None;
+        }
+        let float = |i: usize| v.get_item(i).ok()?.cast_exact::<PyFloat>().ok().map(|x| x.value());
+        Some([float(0)?, float(1)?])
     };
-    if let Ok(l) = v.cast_exact::<PyList>() {
-        return (l.len() == 2).then(|| pair(l.get_item(0).ok()?, l.get_item(1).ok()?)).flatten();
+    array_pair::<f64>(v).or_else(|| array_pair::<f32>(v)).or_else(from_list)
+}
+
+/// `v` as a one-dimensional `T` array of two, widened to f64.
+fn array_pair<T: numpy::Element + Copy + Into<f64>>(v: &Bound<'_, PyAny>) -> Option<[f64; 2]> {
+    let a = v.cast::<PyArray1<T>>().ok()?.try_readonly().ok()?;
+    match *a.as_slice().ok()? {
+        [x, y] => Some([x.into(), y.into()]),
+        _ => None,
     }
-    if let Ok(t) = v.cast_exact::<PyTuple>() {
-        return (t.len() == 2).then(|| pair(t.get_item(0).ok()?, t.get_item(1).ok()?)).flatten();
-    }
-    None
 }
 
 /// A contiguous copy of an array of the expected shape (`name` in the error).
