@@ -269,8 +269,10 @@ impl Sim {
             let name = name.bind(py);
             obs.set_item(name, self.buf.robot_dict(py, i)?)?;
             rewards.set_item(name, self.outcome.rewards[i])?;
-            terminations.set_item(name, self.outcome.terminated)?;
-            truncations.set_item(name, self.outcome.truncated)?;
+            // A teammate's crash's bystander (collider_bootstrap) is cut, not ended.
+            let bystander = self.outcome.bystanders[i];
+            terminations.set_item(name, self.outcome.terminated && !bystander)?;
+            truncations.set_item(name, self.outcome.truncated || bystander)?;
             let info = PyDict::new(py);
             info.set_item(intern!(py, "needs_decision"), self.buf.needs_decision()[i])?;
             info.set_item(intern!(py, "target_conflict"), self.conflicts[i])?;

@@ -271,6 +271,12 @@ pub enum CollisionSharing {
     Team,
     /// Only the colliding robot gets `collision`; the others their usual case (the paper, literally).
     Collider,
+    /// The colliding robots pay what `Team` gives every robot; the others get their usual case
+    /// and are *bystanders* ([`crate::StepOutcome::bystanders`]): their own future was not
+    /// decided by the crash, so learners bootstrap their returns from the critic at the last
+    /// state, as at a cut. No robot gains by a crash, and a crash's cost lands on the robots
+    /// that caused it instead of on every robot's return.
+    ColliderBootstrap,
 }
 
 /// Observation layout for learned policies.

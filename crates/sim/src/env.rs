@@ -23,7 +23,7 @@ use crate::controller::Action;
 use crate::event::{Collider, Event};
 use crate::geom::{dist_sq_point_segment, segment_distance, swept_distance};
 use crate::orca::{self, Obstacles, OrcaAgent, OrcaNeighbor, OrcaParams, OrcaScratch};
-use crate::reward;
+use crate::reward::{self, CrashCost};
 
 /// RNG stream of scenario generation and pedestrian behaviour (ChaCha
 /// streams keep training, test and controller randomness apart).
@@ -90,6 +90,11 @@ pub struct StepOutcome {
     pub terminated: bool,
     /// The episode was cut by the time limit: bootstrap from the last state.
     pub truncated: bool,
+    /// Per robot: a teammate's collision ended the episode under
+    /// `collision_sharing = "collider_bootstrap"` and this robot did not
+    /// collide, so its return is cut, not ended: learners bootstrap it from
+    /// the last state. All false otherwise.
+    pub bystanders: Vec<bool>,
     /// Per robot, the minimum surface distance to any pedestrian during the
     /// step (swept); infinite without pedestrians.
     pub min_human_distance: Vec<f64>,
@@ -512,8 +517,17 @@ impl Env {
         let progress: Vec<f64> = (0..self.robots.len()).map(|i| prev_dist[i] - self.target_distance_of(i, self.robots[i].target)).collect();
         let collided = out.events.iter().any(|e| matches!(e, Event::Collision { .. }));
         let ends_by_collision = collided && self.cfg.on_collision == CollisionRule::Terminate;
-        let team_end = (ends_by_collision && self.cfg.reward.collision_sharing == CollisionSharing::Team)
-            .then(|| reward::team_collision_penalty(&self.cfg.reward, self.step, self.cfg.max_steps(), dt));
+        let sharing = self.cfg.reward.collision_sharing;
+        let crash = if !ends_by_collision {
+            CrashCost::None
+        } else {
+            let p = || reward::team_collision_penalty(&self.cfg.reward, self.step, self.cfg.max_steps(), dt);
+            match sharing {
+                CollisionSharing::Team => CrashCost::Team(p()),
+                CollisionSharing::Collider => CrashCost::None,
+                CollisionSharing::ColliderBootstrap => CrashCost::Colliders(p()),
+            }
+        };
         reward::per_robot_into(
             &self.cfg.reward,
             self.robots.len(),
@@ -522,13 +536,20 @@ impl Env {
             &out.min_robot_distance,
             &progress,
             self.time(),
-            team_end,
+            crash,
             &mut out.rewards,
         );
 
         // 7. Episode end, decisions, history.
         let all_visited = out.events.iter().any(|e| matches!(e, Event::AllVisited));
         out.terminated = all_visited || ends_by_collision;
+        out.bystanders.clear();
+        out.bystanders.resize(self.robots.len(), false);
+        if ends_by_collision && !all_visited && sharing == CollisionSharing::ColliderBootstrap {
+            for (i, b) in out.bystanders.iter_mut().enumerate() {
+                *b = !out.events.iter().any(|e| matches!(e, Event::Collision { robot, .. } if *robot == i));
+            }
+        }
         out.truncated = !out.terminated && self.step >= self.cfg.max_steps();
         self.done = out.terminated || out.truncated;
         let any_left = self.pois.iter().any(|p| p.visited_by.is_none());

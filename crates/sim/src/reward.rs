@@ -16,7 +16,8 @@
 //!
 //! Under `collision_sharing = "team"` a collision that ends the episode
 //! gives every robot [`team_collision_penalty`] instead of its case (only
-//! "every POI visited" still wins); see [`crate::config::CollisionSharing`].
+//! "every POI visited" still wins); under `"collider_bootstrap"` only the
+//! colliding robots get it; see [`crate::config::CollisionSharing`].
 
 use crate::config::RewardConfig;
 use crate::event::Event;
@@ -30,10 +31,20 @@ pub fn team_collision_penalty(w: &RewardConfig, step: u32, max_steps: u32, dt: f
     w.collision + w.timeout - w.time_penalty * dt * rest
 }
 
+/// Who gets [`team_collision_penalty`] on a step whose collision ends the episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CrashCost {
+    /// No collision ended the episode, or the paper's collider-only case applies.
+    None,
+    /// Every robot gets it (`collision_sharing = "team"`).
+    Team(f64),
+    /// The colliding robots get it (`collision_sharing = "collider_bootstrap"`).
+    Colliders(f64),
+}
+
 /// Rewards of `n` robots for one step. `min_human_distance`,
 /// `min_robot_distance` and `progress` have one entry per robot; `time` is the episode time after the step;
-/// `team_end` is [`team_collision_penalty`] when a collision ends the
-/// episode under team sharing, `None` otherwise.
+/// `crash` says who pays [`team_collision_penalty`].
 #[allow(clippy::too_many_arguments)]
 pub fn per_robot_into(
     w: &RewardConfig,
@@ -43,7 +54,7 @@ pub fn per_robot_into(
     min_robot_distance: &[f64],
     progress: &[f64],
     time: f64,
-    team_end: Option<f64>,
+    crash: CrashCost,
     out: &mut Vec<f64>,
 ) {
     let all_visited = events.iter().any(|e| matches!(e, Event::AllVisited));
@@ -55,7 +66,9 @@ pub fn per_robot_into(
         let d = min_human_distance[i];
         if all_visited {
             w.all_visited
-        } else if let Some(p) = team_end {
+        } else if let CrashCost::Team(p) = crash {
+            p
+        } else if let (CrashCost::Colliders(p), true) = (crash, collided) {
             p
         } else if reached {
             w.poi_reached
@@ -80,7 +93,7 @@ mod tests {
 
     fn r(events: &[Event], d: f64, progress: f64, time: f64) -> f64 {
         let mut out = Vec::new();
-        per_robot_into(&RewardConfig::default(), 1, events, &[d], &[FAR], &[progress], time, None, &mut out);
+        per_robot_into(&RewardConfig::default(), 1, events, &[d], &[FAR], &[progress], time, CrashCost::None, &mut out);
         out[0]
     }
 
@@ -125,27 +138,30 @@ mod tests {
         assert_eq!(team_collision_penalty(&w, 4, 4, 0.25), -200.0);
         let mut out = Vec::new();
         let ev = [Event::Collision { robot: 1, with: Collider::Human(0) }, Event::PoiVisited { robot: 0, poi: 1 }];
-        per_robot_into(&w, 2, &ev, &[FAR, -0.1], &[FAR, FAR], &[0.2, 0.2], 0.5, Some(p), &mut out);
+        per_robot_into(&w, 2, &ev, &[FAR, -0.1], &[FAR, FAR], &[0.2, 0.2], 0.5, CrashCost::Team(p), &mut out);
         assert_eq!(out, vec![p, p]);
+        // Collider-bootstrap: the collider pays it, the teammate keeps its own case.
+        per_robot_into(&w, 2, &ev, &[FAR, -0.1], &[FAR, FAR], &[0.2, 0.2], 0.5, CrashCost::Colliders(p), &mut out);
+        assert_eq!(out, vec![25.0, p]);
     }
 
     #[test]
     fn robot_proximity_is_penalised_only_when_enabled_and_no_pedestrian_is_near() {
         let mut out = Vec::new();
         let paper = RewardConfig::default();
-        per_robot_into(&paper, 1, &[], &[FAR], &[0.2], &[0.25], 10.0, None, &mut out);
+        per_robot_into(&paper, 1, &[], &[FAR], &[0.2], &[0.25], 10.0, CrashCost::None, &mut out);
         assert!((out[0] - (0.5 * 0.25 - 0.001 * 10.0)).abs() < 1e-12, "off by default: {}", out[0]);
         let w = RewardConfig { robot_discomfort_dist: 0.45, ..paper };
-        per_robot_into(&w, 1, &[], &[FAR], &[0.4], &[0.25], 10.0, None, &mut out);
+        per_robot_into(&w, 1, &[], &[FAR], &[0.4], &[0.25], 10.0, CrashCost::None, &mut out);
         assert_eq!(out[0], -2.5);
-        per_robot_into(&w, 1, &[], &[FAR], &[0.1], &[0.25], 10.0, None, &mut out);
+        per_robot_into(&w, 1, &[], &[FAR], &[0.1], &[0.25], 10.0, CrashCost::None, &mut out);
         assert_eq!(out[0], -5.0);
-        per_robot_into(&w, 1, &[], &[FAR], &[0.46], &[0.25], 10.0, None, &mut out);
+        per_robot_into(&w, 1, &[], &[FAR], &[0.46], &[0.25], 10.0, CrashCost::None, &mut out);
         assert!(out[0] > 0.0);
         // A pedestrian's discomfort comes first; a visit wins over both.
-        per_robot_into(&w, 1, &[], &[0.4], &[0.1], &[0.25], 10.0, None, &mut out);
+        per_robot_into(&w, 1, &[], &[0.4], &[0.1], &[0.25], 10.0, CrashCost::None, &mut out);
         assert_eq!(out[0], -2.5);
-        per_robot_into(&w, 1, &[Event::PoiVisited { robot: 0, poi: 0 }], &[FAR], &[0.1], &[0.25], 10.0, None, &mut out);
+        per_robot_into(&w, 1, &[Event::PoiVisited { robot: 0, poi: 0 }], &[FAR], &[0.1], &[0.25], 10.0, CrashCost::None, &mut out);
         assert_eq!(out[0], 25.0);
     }
 

@@ -110,17 +110,21 @@ fn check_step(env: &Env, out: &StepOutcome) {
         assert!(timeout && env.step_count() == env.config().max_steps());
     }
     let any_collision = out.events.iter().any(|e| matches!(e, Event::Collision { .. }));
-    let team_end = any_collision
-        && env.config().on_collision == hsam_sim::CollisionRule::Terminate
-        && w.collision_sharing == hsam_sim::CollisionSharing::Team;
+    let crash_end = any_collision && env.config().on_collision == hsam_sim::CollisionRule::Terminate;
+    let team_end = crash_end && w.collision_sharing == hsam_sim::CollisionSharing::Team;
+    let colliders_pay = crash_end && !all && w.collision_sharing == hsam_sim::CollisionSharing::ColliderBootstrap;
+    assert_eq!(out.bystanders.len(), out.rewards.len());
     for (i, &r) in out.rewards.iter().enumerate() {
         assert!(r.is_finite());
         let reached = out.events.iter().any(|e| matches!(e, Event::PoiVisited { robot, .. } if *robot == i));
         let collided = out.events.iter().any(|e| matches!(e, Event::Collision { robot, .. } if *robot == i));
+        // Only the robots that did not collide, on a crash under collider_bootstrap, are cut.
+        assert_eq!(out.bystanders[i], colliders_pay && !collided);
         if all {
             assert_eq!(r, w.all_visited);
-        } else if team_end {
-            // Every robot pays for the episode-ending collision: collision + timeout + the time penalty left.
+        } else if team_end || (colliders_pay && collided) {
+            // Every robot (team) or the colliders pay for the episode-ending collision:
+            // collision + timeout + the time penalty left.
             assert!(out.terminated);
             let p = hsam_sim::reward::team_collision_penalty(w, env.step_count(), env.config().max_steps(), env.config().time_step);
             assert_eq!(r, p);
@@ -154,12 +158,14 @@ fn check_step(env: &Env, out: &StepOutcome) {
 
 #[test]
 fn shipped_configs_conform_under_random_actions() {
-    let mut seen = [0usize; 4]; // visits, collisions, discomfort, truncations
+    let mut seen = [0usize; 5]; // visits, collisions, discomfort, truncations, crash bystanders
     let variants = common::shipped().into_iter().chain(common::roaming()).flat_map(|c| {
         let mut cont = c.clone();
         cont.on_collision = hsam_sim::CollisionRule::Continue;
         cont.reward.robot_discomfort_dist = 0.45;
-        [c, cont]
+        let mut blame = c.clone();
+        blame.reward.collision_sharing = hsam_sim::CollisionSharing::ColliderBootstrap;
+        [c, cont, blame]
     });
     for cfg in variants {
         let layout = ObsLayout::new(&cfg);
@@ -201,6 +207,7 @@ fn shipped_configs_conform_under_random_actions() {
                 seen[1] += out.events.iter().filter(|e| matches!(e, Event::Collision { .. })).count();
                 seen[2] += out.events.iter().filter(|e| matches!(e, Event::Discomfort { .. })).count();
                 seen[3] += usize::from(out.truncated);
+                seen[4] += out.bystanders.iter().filter(|&&b| b).count();
                 check_step(&env, &out);
                 if out.terminated || out.truncated {
                     assert!(env.step(&action).is_err(), "stepping a finished episode must fail");

@@ -80,12 +80,19 @@ fn collision_between_robots() {
 /// Returns of both robots over an episode where robot 1 stands in a
 /// pedestrian's way (`dodge = false`: collision at 3.5 s) or steps aside.
 fn teammate_episode(sharing: CollisionSharing, dodge: bool) -> (Vec<f64>, bool) {
+    let (returns, collided, _) = teammate_episode_ends(sharing, dodge);
+    (returns, collided)
+}
+
+/// [`teammate_episode`] and the last step's bystanders.
+fn teammate_episode_ends(sharing: CollisionSharing, dodge: bool) -> (Vec<f64>, bool, Vec<bool>) {
     let mut cfg = config(2, 1, 2, 10.0);
     cfg.reward.collision_sharing = sharing;
     let sc = scenario(&[(-10.0, 10.0), (0.0, 0.0)], &[((4.0, 0.0), (-100.0, 0.0))], &[(30.0, 10.0), (30.0, 0.0)]);
     let mut env = Env::from_scenario(cfg, &sc, 0).unwrap();
     let mut returns = vec![0.0; 2];
     let mut collided = false;
+    let mut bystanders = Vec::new();
     while !env.is_done() {
         let mut a = Action::zeros(2);
         for i in env.needs_decision().collect::<Vec<_>>() {
@@ -99,8 +106,9 @@ fn teammate_episode(sharing: CollisionSharing, dodge: bool) -> (Vec<f64>, bool) 
         for (r, x) in returns.iter_mut().zip(&out.rewards) {
             *r += x;
         }
+        bystanders = out.bystanders;
     }
-    (returns, collided)
+    (returns, collided, bystanders)
 }
 
 #[test]
@@ -121,6 +129,18 @@ fn a_collision_never_pays_better_than_going_on() {
         (crash[1] - go_on[1]).abs() < 10.0,
         "the collider pays about what a timeout costs (plus the discomfort before the hit): {crash:?} vs {go_on:?}"
     );
+    // Collider-bootstrap: the collider pays the team's cost, the teammate's
+    // return is cut at the crash (a bystander, bootstrapped by learners), not
+    // ended, so the crash spares it nothing it would have to pay going on.
+    let (crash, c1, ends) = teammate_episode_ends(CollisionSharing::ColliderBootstrap, false);
+    let (go_on, c2, go_on_ends) = teammate_episode_ends(CollisionSharing::ColliderBootstrap, true);
+    assert!(c1 && !c2);
+    assert_eq!(ends, vec![true, false]);
+    assert_eq!(go_on_ends, vec![false, false]);
+    assert!(crash[1] < go_on[1] - 90.0, "the collider pays more than going on: {crash:?} vs {go_on:?}");
+    let (team_crash, _) = teammate_episode(CollisionSharing::Team, false);
+    assert_eq!(crash[1], team_crash[1], "the collider pays what team sharing charges every robot");
+    assert!(crash[0] > team_crash[0] + 150.0, "the bystander keeps its own rewards: {crash:?} vs {team_crash:?}");
 }
 
 #[test]

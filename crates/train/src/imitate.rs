@@ -8,7 +8,9 @@
 //!   planner's velocity (clipped to v_pref, in units of v_pref); the log-std
 //!   keeps its initial value, so RL starts with the configured noise.
 //! - Critics: the Monte-Carlo return G_t = Σ γ^k r_{t+k} of each robot
-//!   (the time limit ends the return, as in the trainer) normalised by the
+//!   (the time limit ends the return, as in the trainer; so does a crash for
+//!   its bystanders under `collider_bootstrap`, which the trainer
+//!   bootstraps: a Monte-Carlo return has no critic to bootstrap from) normalised by the
 //!   trainer's value norms, which are first fitted to those returns. The
 //!   macro critic is trained on the decision steps (its value of a decision
 //!   state is the same G_t).

@@ -15,7 +15,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::controller::{legal_logits, normal, sample_categorical};
 use crate::gae::End;
-use crate::trainer::{TrainError, Trainer, episode_end};
+use crate::trainer::{TrainError, Trainer, bootstraps, episode_end};
 use hsam_policy::model::MASKED_LOGIT;
 
 /// One robot-step.
@@ -294,19 +294,20 @@ impl Trainer {
 
             // Episode ends: the time limit is a reward case (−100), so it ends
             // the return like a termination unless `bootstrap_time_limit`;
-            // bootstrap truncations from the final state only then. Reset.
+            // bootstrap from the final state only then, and for a teammate's
+            // crash's bystanders (`collider_bootstrap`). Reset.
             for (e, outcome) in outcomes.iter().enumerate() {
                 if !(outcome.terminated || outcome.truncated) {
                     continue;
                 }
                 episodes_done += 1;
-                let bootstrap = outcome.truncated && self.train.bootstrap_time_limit;
+                let bootstrap = (0..n).any(|i| bootstraps(outcome, &self.train, i));
                 let finals = if bootstrap { Some(self.critic_values(&self.critic_inputs(&self.slots[e].env))?) } else { None };
                 let (ln, mn) = (self.local_norm.clone(), self.macro_norm.clone());
                 let slot = &mut self.slots[e];
                 for i in 0..n {
-                    let end_local = episode_end(outcome, &self.train, || finals.as_ref().map_or(0.0, |(_, vl)| ln.denormalize(vl[i])));
-                    let end_macro = episode_end(outcome, &self.train, || finals.as_ref().map_or(0.0, |(vm, _)| mn.denormalize(vm[i])));
+                    let end_local = episode_end(outcome, &self.train, i, || finals.as_ref().map_or(0.0, |(_, vl)| ln.denormalize(vl[i])));
+                    let end_macro = episode_end(outcome, &self.train, i, || finals.as_ref().map_or(0.0, |(vm, _)| mn.denormalize(vm[i])));
                     if let Some(last) = slot.local[i].last_mut() {
                         last.end = end_local;
                     }

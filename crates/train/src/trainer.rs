@@ -372,12 +372,19 @@ fn load_weights(vs: &VarStore, tensors: &[(String, Tensor)]) -> Result<(), Train
     Ok(())
 }
 
-/// How the last transition of a finished episode is valued: a termination
-/// ends the return; the time limit ends it too (the paper's −100 case)
-/// unless `bootstrap_time_limit`, when it is a truncation bootstrapped from
-/// `final_value()`, the critic's value of the state where the episode was cut.
-pub fn episode_end(outcome: &StepOutcome, train: &TrainConfig, final_value: impl FnOnce() -> f32) -> End {
-    if outcome.truncated && train.bootstrap_time_limit { End::Truncated(final_value()) } else { End::Terminated }
+/// Whether a finished episode's last transition is bootstrapped for robot
+/// `robot`: at the time limit only under `bootstrap_time_limit` (else the
+/// paper's −100 case ends the return), and for a bystander of a teammate's
+/// crash under `collision_sharing = "collider_bootstrap"`.
+pub fn bootstraps(outcome: &StepOutcome, train: &TrainConfig, robot: usize) -> bool {
+    (outcome.truncated && train.bootstrap_time_limit) || outcome.bystanders.get(robot).copied().unwrap_or(false)
+}
+
+/// How robot `robot`'s last transition of a finished episode is valued: a
+/// truncation bootstrapped from `final_value()`, the critic's value of the
+/// state where the episode was cut, where [`bootstraps`]; else the return ends.
+pub fn episode_end(outcome: &StepOutcome, train: &TrainConfig, robot: usize, final_value: impl FnOnce() -> f32) -> End {
+    if bootstraps(outcome, train, robot) { End::Truncated(final_value()) } else { End::Terminated }
 }
 
 /// Checkpoint metadata (`checkpoint.json`); the tensors live beside it in
@@ -520,9 +527,13 @@ mod tests {
         let paper = TrainConfig::default();
         assert!(!paper.bootstrap_time_limit);
         let boot = TrainConfig { bootstrap_time_limit: true, ..TrainConfig::default() };
-        assert_eq!(episode_end(&timeout, &paper, || 7.0), End::Terminated);
-        assert_eq!(episode_end(&timeout, &boot, || 7.0), End::Truncated(7.0));
-        assert_eq!(episode_end(&collision, &boot, || 7.0), End::Terminated);
+        assert_eq!(episode_end(&timeout, &paper, 0, || 7.0), End::Terminated);
+        assert_eq!(episode_end(&timeout, &boot, 0, || 7.0), End::Truncated(7.0));
+        assert_eq!(episode_end(&collision, &boot, 0, || 7.0), End::Terminated);
+        // A bystander of a teammate's crash (collider_bootstrap) is cut, the collider's return ends.
+        let crash = StepOutcome { terminated: true, rewards: vec![5.0, -200.0], bystanders: vec![true, false], ..StepOutcome::default() };
+        assert_eq!(episode_end(&crash, &paper, 0, || 7.0), End::Truncated(7.0));
+        assert_eq!(episode_end(&crash, &paper, 1, || 7.0), End::Terminated);
         // GAE on the last two steps of an episode cut by the time limit
         // (γ = 0.9, λ = 1): the −100 is the whole story, V(s_T) = 50 is not added.
         let stream = |end| {
@@ -531,9 +542,9 @@ mod tests {
                 Transition { reward: -100.0, value: -20.0, discount: 0.9, end },
             ]
         };
-        let (adv, ret) = gae(&stream(episode_end(&timeout, &paper, || 50.0)), 0.0, 1.0);
+        let (adv, ret) = gae(&stream(episode_end(&timeout, &paper, 0, || 50.0)), 0.0, 1.0);
         assert!((adv[1] - (-80.0)).abs() < 1e-4 && (ret[0] - (1.0 - 90.0)).abs() < 1e-4, "{adv:?} {ret:?}");
-        let (adv, _) = gae(&stream(episode_end(&timeout, &boot, || 50.0)), 0.0, 1.0);
+        let (adv, _) = gae(&stream(episode_end(&timeout, &boot, 0, || 50.0)), 0.0, 1.0);
         assert!((adv[1] - (-80.0 + 45.0)).abs() < 1e-4, "{adv:?}");
     }
 }
