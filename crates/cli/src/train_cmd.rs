@@ -160,6 +160,9 @@ pub struct LogRow {
     pub macro_explained_variance: Option<f64>,
     #[serde(default)]
     pub macro_samples: Option<usize>,
+    /// The local critic's explained variance for the macro returns at the decision states.
+    #[serde(default)]
+    pub macro_explained_variance_by_local: Option<f64>,
     pub sps: f64,
     pub rollout_s: f64,
     pub update_s: f64,
@@ -192,6 +195,7 @@ impl LogRow {
             macro_clipfrac: opt(m.clipfrac),
             macro_explained_variance: opt(m.explained_variance),
             macro_samples: Some(s.macro_samples),
+            macro_explained_variance_by_local: opt(s.macro_explained_variance_by_local),
             sps: s.sps,
             rollout_s: s.rollout_s,
             update_s: s.update_s,

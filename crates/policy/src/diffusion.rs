@@ -203,18 +203,20 @@ mod tests {
     use tch::{Device, nn::VarStore};
 
     fn random_case(seed: i64, b: i64, n: i64, d: i64) -> (Tensor, Tensor, Tensor) {
-        tch::manual_seed(seed);
-        let pos = Tensor::randn([b, n, 2], (Kind::Float, Device::Cpu)) * 5.0;
-        let valid = Tensor::rand([b, n], (Kind::Float, Device::Cpu)).gt(0.2);
-        let x = Tensor::randn([b, n, d], (Kind::Float, Device::Cpu));
-        (pos, valid, x)
+        crate::init::seeded(seed, || {
+            let pos = Tensor::randn([b, n, 2], (Kind::Float, Device::Cpu)) * 5.0;
+            let valid = Tensor::rand([b, n], (Kind::Float, Device::Cpu)).gt(0.2);
+            let x = Tensor::randn([b, n, d], (Kind::Float, Device::Cpu));
+            (pos, valid, x)
+        })
     }
 
     fn model(seed: i64) -> (VarStore, Diffusion) {
-        tch::manual_seed(seed);
-        let vs = VarStore::new(Device::Cpu);
-        let m = Diffusion::new(&vs.root(), 16, &DiffusionConfig { k_max: 30, ..DiffusionConfig::default() });
-        (vs, m)
+        crate::init::seeded(seed, || {
+            let vs = VarStore::new(Device::Cpu);
+            let m = Diffusion::new(&vs.root(), 16, &DiffusionConfig { k_max: 30, ..DiffusionConfig::default() });
+            (vs, m)
+        })
     }
 
     #[test]
@@ -286,8 +288,11 @@ mod tests {
         // The same weights for both rules (copied: tests share libtorch's global generator).
         let (reference, _) = model(4);
         let run = |gradient| {
-            let mut vs = VarStore::new(Device::Cpu);
-            let m = Diffusion::new(&vs.root(), 16, &DiffusionConfig { gradient, ..DiffusionConfig::default() });
+            let (mut vs, m) = crate::init::unseeded(|| {
+                let vs = VarStore::new(Device::Cpu);
+                let m = Diffusion::new(&vs.root(), 16, &DiffusionConfig { gradient, ..DiffusionConfig::default() });
+                (vs, m)
+            });
             vs.copy(&reference).unwrap();
             let x = x.copy().set_requires_grad(true);
             let out = m.forward(&hg, &x);

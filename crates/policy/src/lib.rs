@@ -14,6 +14,7 @@ pub mod diffusion;
 pub mod encoder;
 pub mod features;
 pub mod hypergraph;
+pub mod init;
 pub mod model;
 pub mod profile;
 

@@ -573,10 +573,12 @@ mod tests {
     }
 
     fn net(method: LearnedMethod, layout: &ObsLayout) -> (VarStore, ActorCritic) {
-        tch::manual_seed(0);
-        let vs = VarStore::new(Device::Cpu);
-        let m = ActorCritic::new(&vs.root(), method, &PolicyConfig::default(), layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
-        (vs, m)
+        crate::init::seeded(0, || {
+            let vs = VarStore::new(Device::Cpu);
+            let m =
+                ActorCritic::new(&vs.root(), method, &PolicyConfig::default(), layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
+            (vs, m)
+        })
     }
 
     #[test]
@@ -630,10 +632,12 @@ mod tests {
             (LearnedMethod::HyperSamarl, PoiTokens::History),
             (LearnedMethod::RtaSamarl, PoiTokens::Static),
         ] {
-            tch::manual_seed(0);
-            let vs = VarStore::new(Device::Cpu);
             let policy = PolicyConfig { poi_tokens, ..PolicyConfig::default() };
-            let m = ActorCritic::new(&vs.root(), method, &policy, &layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
+            let (_vs, m) = crate::init::seeded(0, || {
+                let vs = VarStore::new(Device::Cpu);
+                let m = ActorCritic::new(&vs.root(), method, &policy, &layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
+                (vs, m)
+            });
             let a = m.actor(&ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &layout, Device::Cpu));
             let b = m.actor(&ObsBatch::new(&noisy.iter().collect::<Vec<_>>(), &layout, Device::Cpu));
             let dl = (&a.local_mean - &b.local_mean).abs().max().double_value(&[]);
@@ -657,16 +661,18 @@ mod tests {
             let obs = observations(&cfg, 3);
             let batch = ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &layout, Device::Cpu);
             let build = |poi_tokens| {
-                let vs = VarStore::new(Device::Cpu);
                 let policy = PolicyConfig { poi_tokens, ..PolicyConfig::default() };
-                let m = ActorCritic::new(
-                    &vs.root(),
-                    LearnedMethod::HyperSamarl,
-                    &policy,
-                    &layout,
-                    InputScales { near: 10.0, far: 25.0, speed: 1.0 },
-                );
-                (vs, m)
+                crate::init::unseeded(|| {
+                    let vs = VarStore::new(Device::Cpu);
+                    let m = ActorCritic::new(
+                        &vs.root(),
+                        LearnedMethod::HyperSamarl,
+                        &policy,
+                        &layout,
+                        InputScales { near: 10.0, far: 25.0, speed: 1.0 },
+                    );
+                    (vs, m)
+                })
             };
             let (vs_static, fast) = build(PoiTokens::Static);
             let (mut vs_history, plain) = build(PoiTokens::History);
@@ -742,12 +748,14 @@ mod tests {
         let layout = ObsLayout::new(&cfg);
         let (all, _) = driven(&cfg, 6, 30, true);
         let rows: Vec<&Observation> = all.iter().collect();
-        tch::manual_seed(0);
-        let vs = VarStore::new(Device::Cpu);
         // Every sample runs k_max diffusion iterations, so the groups stop where the whole batch does.
         let mut policy = PolicyConfig::default();
         policy.diffusion.epsilon = 1e-30;
-        let m = ActorCritic::new(&vs.root(), LearnedMethod::HyperSamarl, &policy, &layout, InputScales::new(&cfg));
+        let (_vs, m) = crate::init::seeded(0, || {
+            let vs = VarStore::new(Device::Cpu);
+            let m = ActorCritic::new(&vs.root(), LearnedMethod::HyperSamarl, &policy, &layout, InputScales::new(&cfg));
+            (vs, m)
+        });
         let packed = m.pack(&rows, Device::Cpu, PACK_MIN_ROWS);
         assert!(packed.groups.len() >= 3, "the case should need several groups, got {}", packed.groups.len());
         let slots: i64 = packed.groups.iter().map(|g| g.len() * (g.robots.size()[2] + g.humans.size()[2])).sum();
@@ -771,10 +779,12 @@ mod tests {
         let rows: Vec<&Observation> = all.iter().collect();
         let batch = ObsBatch::new(&rows, &layout, Device::Cpu);
         let build = |precision| {
-            let vs = VarStore::new(Device::Cpu);
             let policy = PolicyConfig { precision, ..PolicyConfig::default() };
-            let m = ActorCritic::new(&vs.root(), LearnedMethod::HyperSamarl, &policy, &layout, InputScales::new(&cfg));
-            (vs, m)
+            crate::init::unseeded(|| {
+                let vs = VarStore::new(Device::Cpu);
+                let m = ActorCritic::new(&vs.root(), LearnedMethod::HyperSamarl, &policy, &layout, InputScales::new(&cfg));
+                (vs, m)
+            })
         };
         let (vs32, m32) = build(crate::config::Precision::Fp32);
         let (mut vs16, m16) = build(crate::config::Precision::Bf16);
@@ -801,9 +811,11 @@ mod tests {
         let batch = ObsBatch::new(&all.iter().collect::<Vec<_>>(), &layout, Device::Cpu);
         let state = Tensor::from_slice(&states).view([all.len() as i64, -1]);
         for method in LearnedMethod::ALL {
-            tch::manual_seed(0);
-            let vs = VarStore::new(Device::Cpu);
-            let m = ActorCritic::new(&vs.root(), method, &PolicyConfig::default(), &layout, InputScales::new(&cfg));
+            let (_vs, m) = crate::init::seeded(0, || {
+                let vs = VarStore::new(Device::Cpu);
+                let m = ActorCritic::new(&vs.root(), method, &PolicyConfig::default(), &layout, InputScales::new(&cfg));
+                (vs, m)
+            });
             let d = m.diagnostics(&batch, &state);
             eprintln!("{method:?}: {d:?}");
             for (what, v) in [

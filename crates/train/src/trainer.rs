@@ -110,6 +110,11 @@ pub struct IterationStats {
     /// Standard deviation of the local-action Gaussian (m/s, mean of x and y).
     pub local_std: f64,
     pub macro_samples: usize,
+    /// The local critic's explained variance for the macro returns, at the decision states
+    /// (NaN without decisions); beside `macro_level.explained_variance`, whether the macro
+    /// critic or its target is what fits badly.
+    #[serde(default)]
+    pub macro_explained_variance_by_local: f64,
     pub sps: f64,
     pub rollout_s: f64,
     pub update_s: f64,
@@ -185,10 +190,12 @@ impl Trainer {
         device: Device,
     ) -> Result<Self, TrainError> {
         tch::set_num_threads(train.threads);
-        tch::manual_seed(seed as i64);
         let layout = ObsLayout::new(&sim);
-        let vs = VarStore::new(device);
-        let net = ActorCritic::new(&vs.root(), method, &policy, &layout, InputScales::new(&sim));
+        let (vs, net) = hsam_policy::init::seeded(seed as i64, || {
+            let vs = VarStore::new(device);
+            let net = ActorCritic::new(&vs.root(), method, &policy, &layout, InputScales::new(&sim));
+            (vs, net)
+        });
         let opt = Adam::new(&vs, train.learning_rate, train.adam_eps);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(7);
@@ -271,6 +278,7 @@ impl Trainer {
             macro_level,
             local_std,
             macro_samples: batch.macros.len(),
+            macro_explained_variance_by_local: batch.ev_macro_by_local,
             sps: steps / start.elapsed().as_secs_f64(),
             rollout_s,
             update_s,
@@ -477,8 +485,11 @@ impl LoadedPolicy {
         meta.sim.validate().map_err(|e| TrainError::Checkpoint(format!("its sim config: {e}")))?;
         meta.policy.validate().map_err(|e| TrainError::Checkpoint(format!("its policy config: {e}")))?;
         let layout = ObsLayout::new(&meta.sim);
-        let vs = VarStore::new(device);
-        let net = ActorCritic::new(&vs.root(), meta.state.method, &meta.policy, &layout, InputScales::new(&meta.sim));
+        let (vs, net) = hsam_policy::init::unseeded(|| {
+            let vs = VarStore::new(device);
+            let net = ActorCritic::new(&vs.root(), meta.state.method, &meta.policy, &layout, InputScales::new(&meta.sim));
+            (vs, net)
+        });
         load_weights(&vs, tensors)?;
         let local = meta.train.local();
         Ok(Self { vs, net, meta, local })
@@ -488,8 +499,11 @@ impl LoadedPolicy {
     /// ablation switch and velocity source), e.g. for another thread.
     pub fn try_clone(&self) -> Result<Self, TrainError> {
         let layout = ObsLayout::new(&self.meta.sim);
-        let mut vs = VarStore::new(self.vs.device());
-        let mut net = ActorCritic::new(&vs.root(), self.meta.state.method, &self.meta.policy, &layout, InputScales::new(&self.meta.sim));
+        let (mut vs, mut net) = hsam_policy::init::unseeded(|| {
+            let vs = VarStore::new(self.vs.device());
+            let net = ActorCritic::new(&vs.root(), self.meta.state.method, &self.meta.policy, &layout, InputScales::new(&self.meta.sim));
+            (vs, net)
+        });
         vs.copy(&self.vs)?;
         net.ablate_hypergraph = self.net.ablate_hypergraph;
         Ok(Self { vs, net, meta: self.meta.clone(), local: self.local.clone() })

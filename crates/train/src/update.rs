@@ -26,6 +26,9 @@ pub(crate) struct Batch {
     /// Explained variance of the rollout's values for the returns, per level.
     pub(crate) ev_local: f64,
     pub(crate) ev_macro: f64,
+    /// Explained variance of the *local* critic's values of the decision states for the macro
+    /// returns (NaN without decisions): whether the macro critic or its target fits badly.
+    pub(crate) ev_macro_by_local: f64,
 }
 
 impl Trainer {
@@ -80,12 +83,19 @@ impl Trainer {
         let macro_target: Vec<f32> = macro_ret.iter().map(|&r| self.macro_norm.normalize(r)).collect();
         let ev_local = explained_variance(&local.iter().map(|s| ln.denormalize(s.value)).collect::<Vec<_>>(), &local_ret);
         let ev_macro = explained_variance(&macros.iter().map(|s| mn.denormalize(s.value)).collect::<Vec<_>>(), &macro_ret);
-        Ok(Batch { local, local_adv, local_target, macros, macro_adv, macro_target, ev_local, ev_macro })
+        let ev_macro_by_local = if macros.is_empty() {
+            f64::NAN
+        } else {
+            let decision_states: Vec<Vec<f32>> = macros.iter().map(|s| s.critic.clone()).collect();
+            let (_, v_local) = self.critic_values(&decision_states)?;
+            explained_variance(&v_local.iter().map(|&v| ln.denormalize(v)).collect::<Vec<_>>(), &macro_ret)
+        };
+        Ok(Batch { local, local_adv, local_target, macros, macro_adv, macro_target, ev_local, ev_macro, ev_macro_by_local })
     }
 
     /// The PPO epochs; returns the mean diagnostics of the local and macro level.
     pub(crate) fn update(&mut self, batch: &Batch) -> Result<(LevelStats, LevelStats), TrainError> {
-        let Batch { local, local_adv, local_target, macros, macro_adv, macro_target, ev_local, ev_macro } = batch;
+        let Batch { local, local_adv, local_target, macros, macro_adv, macro_target, ev_local, ev_macro, .. } = batch;
         let mb = self.train.num_minibatches;
         let (mut local_stats, mut macro_stats, mut updates, mut macro_updates) =
             (LevelStats::default(), LevelStats::default(), 0usize, 0usize);

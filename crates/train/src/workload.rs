@@ -99,9 +99,11 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// many inference calls), after warm-up, like the Python reference.
 pub fn run(threads: i32, iters: usize) -> Result<WorkloadTimes, tch::TchError> {
     tch::set_num_threads(threads);
-    tch::manual_seed(0);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let model = Policy::new(&vs.root());
+    let (vs, model) = hsam_policy::init::seeded(0, || {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let model = Policy::new(&vs.root());
+        (vs, model)
+    });
     let mut opt = nn::Adam::default().build(&vs, 5e-4)?;
     let mut train = |b: i64| {
         let mut times = Vec::new();

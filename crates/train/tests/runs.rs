@@ -57,6 +57,20 @@ fn same_seed_gives_the_same_run() {
 }
 
 #[test]
+fn the_local_critics_fit_of_the_macro_returns_is_measured_where_robots_decide() {
+    // Learned allocation: decisions, so a finite explained variance (at most 1) in some iteration.
+    let mut t = trainer(LearnedMethod::MlpSamarl, 7);
+    let stats: Vec<IterationStats> = (0..3).map(|_| t.iterate().unwrap()).collect();
+    assert!(stats.iter().any(|s| s.macro_samples >= 2 && s.macro_explained_variance_by_local.is_finite()), "{stats:?}");
+    assert!(stats.iter().all(|s| !(s.macro_explained_variance_by_local > 1.0)));
+    // Random allocation (RTA-SAMARL): no learned decisions, nothing to measure.
+    let mut t = trainer(LearnedMethod::RtaSamarl, 7);
+    let s = t.iterate().unwrap();
+    assert_eq!(s.macro_samples, 0);
+    assert!(s.macro_explained_variance_by_local.is_nan());
+}
+
+#[test]
 fn resume_continues_exactly_like_an_uninterrupted_run() {
     let mut a = trainer(LearnedMethod::HyperSamarl, 5);
     a.iterate().unwrap();
