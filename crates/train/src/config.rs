@@ -51,6 +51,12 @@ pub struct TrainConfig {
     /// GAE λ.
     #[serde(default = "d_lambda")]
     pub gae_lambda: f64,
+    /// GAE λ of the macro level, per decision (a decision spans tens of env
+    /// steps); absent: `gae_lambda`. Smaller values make the macro returns
+    /// lean on the macro critic's value at the next decision sooner
+    /// (results/macro-critic/README.md).
+    #[serde(default)]
+    pub macro_gae_lambda: Option<f64>,
     /// PPO ratio clip ε (paper: 0.2).
     #[serde(default = "d_clip")]
     pub clip_coef: f64,
@@ -169,6 +175,7 @@ impl Default for TrainConfig {
             bootstrap_time_limit: false,
             gamma: d_gamma(),
             gae_lambda: d_lambda(),
+            macro_gae_lambda: None,
             clip_coef: d_clip(),
             ent_coef: d_ent(),
             local_ent_coef: None,
@@ -245,7 +252,7 @@ impl TrainConfig {
                 return e(f, "a finite number > 0", &v);
             }
         }
-        for (f, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
+        for (f, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda), ("macro_gae_lambda", self.macro_gae_lambda.unwrap_or(0.0))] {
             if !(0.0..=1.0).contains(&v) {
                 return e(f, "a number in [0, 1]", &v);
             }

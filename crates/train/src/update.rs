@@ -38,6 +38,7 @@ impl Trainer {
         let n = self.sim.robots.count;
         let (_, v_local_now) = self.critic_values(&self.all_critic_inputs())?;
         let lambda = self.train.gae_lambda as f32;
+        let macro_lambda = self.train.macro_gae_lambda.unwrap_or(self.train.gae_lambda) as f32;
         let mut local: Vec<LocalSample> = Vec::new();
         let mut local_adv = Vec::new();
         let mut local_ret = Vec::new();
@@ -62,7 +63,7 @@ impl Trainer {
                     .map(|s| Transition { reward: s.reward, value: mn.denormalize(s.value), discount: s.discount, end: s.end })
                     .collect();
                 let next = slot.open[i].as_ref().map_or(0.0, |o| mn.denormalize(o.sample.value));
-                let (adv, ret) = gae(&stream, next, lambda);
+                let (adv, ret) = gae(&stream, next, macro_lambda);
                 macro_adv.extend(adv);
                 macro_ret.extend(ret);
                 macros.append(&mut slot.macros[i]);

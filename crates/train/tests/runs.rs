@@ -411,3 +411,23 @@ fn a_policy_trained_with_a_shield_is_evaluated_with_it() {
     let err = bad.validate().unwrap_err();
     assert_eq!(err.field, "shield.human_responsibility", "{err}");
 }
+
+#[test]
+fn a_macro_lambda_changes_the_macro_returns_and_is_validated() {
+    let (p, t) = small();
+    // A decision every second: several macro transitions per robot and rollout, which λ mixes.
+    let mut every_second = sim(3);
+    every_second.decisions.interval = Some(1.0);
+    let run = |macro_gae_lambda| {
+        let train = TrainConfig { macro_gae_lambda, ..t.clone() };
+        let mut tr = Trainer::new(every_second.clone(), p.clone(), train, LearnedMethod::MlpSamarl, 7, Device::Cpu).unwrap();
+        (0..3).map(|_| stats_without_timing(tr.iterate().unwrap())).collect::<Vec<_>>()
+    };
+    let (absent, explicit, zero) = (run(None), run(Some(t.gae_lambda)), run(Some(0.0)));
+    // Absent means `gae_lambda`.
+    assert_eq!(absent, explicit);
+    // λ = 0 bootstraps every decision from the next one's value: other returns, another fit.
+    assert_ne!(absent[0], zero[0]);
+    let bad = TrainConfig { macro_gae_lambda: Some(1.5), ..TrainConfig::default() };
+    assert_eq!(bad.validate().unwrap_err().field, "macro_gae_lambda");
+}
