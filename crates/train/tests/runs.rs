@@ -62,7 +62,7 @@ fn the_local_critics_fit_of_the_macro_returns_is_measured_where_robots_decide() 
     let mut t = trainer(LearnedMethod::MlpSamarl, 7);
     let stats: Vec<IterationStats> = (0..3).map(|_| t.iterate().unwrap()).collect();
     assert!(stats.iter().any(|s| s.macro_samples >= 2 && s.macro_explained_variance_by_local.is_finite()), "{stats:?}");
-    assert!(stats.iter().all(|s| !(s.macro_explained_variance_by_local > 1.0)));
+    assert!(stats.iter().all(|s| s.macro_explained_variance_by_local.is_nan() || s.macro_explained_variance_by_local <= 1.0));
     // Random allocation (RTA-SAMARL): no learned decisions, nothing to measure.
     let mut t = trainer(LearnedMethod::RtaSamarl, 7);
     let s = t.iterate().unwrap();
