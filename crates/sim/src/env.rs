@@ -517,12 +517,11 @@ impl Env {
         let progress: Vec<f64> = (0..self.robots.len()).map(|i| prev_dist[i] - self.target_distance_of(i, self.robots[i].target)).collect();
         let collided = out.events.iter().any(|e| matches!(e, Event::Collision { .. }));
         let ends_by_collision = collided && self.cfg.on_collision == CollisionRule::Terminate;
-        let sharing = self.cfg.reward.collision_sharing;
         let crash = if !ends_by_collision {
             CrashCost::None
         } else {
             let p = || reward::team_collision_penalty(&self.cfg.reward, self.step, self.cfg.max_steps(), dt);
-            match sharing {
+            match self.cfg.reward.collision_sharing {
                 CollisionSharing::Team => CrashCost::Team(p()),
                 CollisionSharing::Collider => CrashCost::None,
                 CollisionSharing::ColliderBootstrap => CrashCost::Colliders(p()),
@@ -545,7 +544,7 @@ impl Env {
         out.terminated = all_visited || ends_by_collision;
         out.bystanders.clear();
         out.bystanders.resize(self.robots.len(), false);
-        if ends_by_collision && !all_visited && sharing == CollisionSharing::ColliderBootstrap {
+        if matches!(crash, CrashCost::Colliders(_)) && !all_visited {
             for (i, b) in out.bystanders.iter_mut().enumerate() {
                 *b = !out.events.iter().any(|e| matches!(e, Event::Collision { robot, .. } if *robot == i));
             }
