@@ -97,6 +97,11 @@ pub struct PolicyConfig {
     /// teammate and pedestrian, see [`LocalFeatures`]).
     #[serde(default)]
     pub local_features: LocalFeatures,
+    /// The axes of every position and velocity the actor reads and of the
+    /// velocity it outputs (default `world`, every checkpoint before this
+    /// field; `target` turns them to the robot's target, see [`Axes`]).
+    #[serde(default)]
+    pub axes: Axes,
     /// How POI tokens enter the encoder (default `history`, the paper as written; `static` is faster).
     #[serde(default)]
     pub poi_tokens: PoiTokens,
@@ -167,6 +172,23 @@ pub enum LocalFeatures {
     /// not the dangerous one: a pedestrian 3 m ahead walking at the robot
     /// closes the gap in about one second.
     Threat,
+}
+
+/// The axes of the actor's inputs and of its mean velocity (ours: the paper
+/// does not say; observations are ego-relative either way, and the critics
+/// always read world axes).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Axes {
+    /// The world's x and y axes.
+    #[default]
+    World,
+    /// Turned so that the robot's target lies straight ahead on +x
+    /// (CrowdNav's robot-centric rotation): a pedestrian crossing from the
+    /// robot's left looks the same whichever way the robot drives. The mean
+    /// velocity is turned back to world axes; the Gaussian's noise keeps
+    /// world axes. A robot without a target keeps world axes.
+    Target,
 }
 
 /// How the transformer's PPO minibatches hold robots and pedestrians.
@@ -313,6 +335,7 @@ impl Default for PolicyConfig {
             log_std_max: d_log_std_max(),
             local_mean: LocalMean::default(),
             local_features: LocalFeatures::default(),
+            axes: Axes::default(),
             poi_tokens: PoiTokens::default(),
             precision: Precision::default(),
             entity_slots: EntitySlots::default(),
@@ -409,15 +432,17 @@ impl PolicyConfig {
 mod tests {
     use super::*;
 
-    /// Checkpoints written before `local_mean` and `local_features` existed
+    /// Checkpoints written before `local_mean`, `local_features` and `axes` existed
     /// load with the values they were trained with; a wrong value is refused
     /// with the options named.
     #[test]
     fn local_head_options_default_to_what_older_checkpoints_used() {
         let old: PolicyConfig = toml::from_str("d_model = 64").unwrap();
-        assert_eq!((old.local_mean, old.local_features), (LocalMean::Square, LocalFeatures::Nearest));
-        let new: PolicyConfig = toml::from_str("local_features = \"threat\"\nlocal_mean = \"disk\"").unwrap();
-        assert_eq!((new.local_mean, new.local_features), (LocalMean::Disk, LocalFeatures::Threat));
+        assert_eq!((old.local_mean, old.local_features, old.axes), (LocalMean::Square, LocalFeatures::Nearest, Axes::World));
+        let new: PolicyConfig = toml::from_str("local_features = \"threat\"\nlocal_mean = \"disk\"\naxes = \"target\"").unwrap();
+        assert_eq!((new.local_mean, new.local_features, new.axes), (LocalMean::Disk, LocalFeatures::Threat, Axes::Target));
+        let err = toml::from_str::<PolicyConfig>("axes = \"robot\"").unwrap_err().to_string();
+        assert!(err.contains("world") && err.contains("target"), "{err}");
         let err = toml::from_str::<PolicyConfig>("local_features = \"nearby\"").unwrap_err().to_string();
         assert!(err.contains("local_features") || (err.contains("nearest") && err.contains("threat")), "{err}");
     }

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use crate::batch::ObsBatch;
-use crate::config::LocalFeatures;
+use crate::config::{Axes, LocalFeatures};
 
 /// Width of a scaled robot row: the observation's, plus one (the target
 /// offset `[dx, dy]` becomes `[ux, uy, distance]`).
@@ -70,13 +70,55 @@ impl InputScales {
 ///
 /// # Shapes
 /// `robots`: `[B, H, R, robot_width]`, `humans`: `[B, H, M, 5]`,
-/// `pois`: `[B, P, 8]`, `local`: `[B, local_features(kind)]`.
+/// `pois`: `[B, P, 8]`, `local`: `[B, local_features(kind)]`, `turn`:
+/// `[B, 2]`.
 #[derive(Debug)]
 pub struct Scaled {
     pub robots: Tensor,
     pub humans: Tensor,
     pub pois: Tensor,
     pub local: Tensor,
+    /// Under [`Axes::Target`], each row's x axis in world axes (the unit
+    /// direction to the ego robot's target; (1, 0) without a target): the
+    /// rows above are in these axes. `None` under [`Axes::World`].
+    pub turn: Option<Tensor>,
+}
+
+/// The unit direction `[B, 2]` of the ego robot's target in the current
+/// frame of `robots` (`[B, H, R, F]`, raw), (1, 0) where it has none.
+fn target_axis(robots: &Tensor) -> Tensor {
+    let h = robots.size()[1];
+    let offset = robots.select(1, h - 1).select(1, 0).narrow(-1, 5, 2);
+    let (dir, norm) = direction(&offset);
+    let x_axis = Tensor::from_slice(&[1.0f32, 0.0]).to_device(robots.device()).expand_as(&dir);
+    dir.where_self(&norm.gt(1e-6), &x_axis)
+}
+
+/// `turn` `[B, 2]` viewed to broadcast against `[B, .., 2]` of `dims` dims, split in (cos, sin).
+fn cos_sin(turn: &Tensor, dims: usize) -> (Tensor, Tensor) {
+    let mut shape = vec![turn.size()[0]];
+    shape.extend(std::iter::repeat_n(1, dims.saturating_sub(2)));
+    shape.push(1);
+    (turn.narrow(-1, 0, 1).view(shape.as_slice()), turn.narrow(-1, 1, 1).view(shape.as_slice()))
+}
+
+/// The pairs of columns `pairs` (start columns of `[x, y]`) of `x`
+/// (`[B, .., F]`) in the axes `turn` (`[B, 2]`, see [`Scaled::turn`]).
+fn into_axes(x: &Tensor, turn: &Tensor, pairs: &[i64]) -> Tensor {
+    let (c, s) = cos_sin(turn, x.dim());
+    let out = x.copy();
+    for &col in pairs {
+        let (vx, vy) = (x.narrow(-1, col, 1), x.narrow(-1, col + 1, 1));
+        out.narrow(-1, col, 2).copy_(&Tensor::cat(&[&c * &vx + &s * &vy, &c * &vy - &s * &vx], -1));
+    }
+    out
+}
+
+/// Velocities `v` `[B, 2]` given in the axes `turn` back in world axes.
+pub fn out_of_axes(v: &Tensor, turn: &Tensor) -> Tensor {
+    let (c, s) = cos_sin(turn, 2);
+    let (vx, vy) = (v.narrow(-1, 0, 1), v.narrow(-1, 1, 1));
+    Tensor::cat(&[&c * &vx - &s * &vy, &s * &vx + &c * &vy], -1)
 }
 
 /// `[x, y]` (last dim 2) → (`[ux, uy]`, norm), with a zero direction at 0.
@@ -149,23 +191,30 @@ fn threat(rows: &Tensor, valid: &Tensor, own_vel: &Tensor, own_radius: &Tensor, 
     Tensor::cat(&parts, -1) * &worst.present
 }
 
-/// Rescales a batch and computes the explicit local features of `kind`.
-pub fn scale(batch: &ObsBatch, s: &InputScales, kind: LocalFeatures) -> Scaled {
-    let sz = batch.robots.size();
+/// Rescales a batch, in the axes `axes`, and computes the explicit local features of `kind`.
+pub fn scale(batch: &ObsBatch, s: &InputScales, kind: LocalFeatures, axes: Axes) -> Scaled {
+    let turn = match axes {
+        Axes::World => None,
+        Axes::Target => Some(target_axis(&batch.robots)),
+    };
+    let (raw_robots, raw_humans, raw_pois) = match &turn {
+        None => (batch.robots.shallow_clone(), batch.humans.shallow_clone(), batch.pois.shallow_clone()),
+        Some(t) => (into_axes(&batch.robots, t, &[0, 2, 5]), into_axes(&batch.humans, t, &[0, 2]), into_axes(&batch.pois, t, &[0])),
+    };
+    let sz = raw_robots.size();
     let (h, r) = (sz[1], sz[2]);
-    let r_pos = batch.robots.narrow(-1, 0, 2) / s.near;
-    let r_vel = batch.robots.narrow(-1, 2, 2) / s.speed;
-    let r_rad = batch.robots.narrow(-1, 4, 1);
-    let (t_dir, t_dist) = direction(&batch.robots.narrow(-1, 5, 2));
-    let r_rest = batch.robots.narrow(-1, 7, sz[3] - 7);
+    let r_pos = raw_robots.narrow(-1, 0, 2) / s.near;
+    let r_vel = raw_robots.narrow(-1, 2, 2) / s.speed;
+    let r_rad = raw_robots.narrow(-1, 4, 1);
+    let (t_dir, t_dist) = direction(&raw_robots.narrow(-1, 5, 2));
+    let r_rest = raw_robots.narrow(-1, 7, sz[3] - 7);
     let robots = Tensor::cat(&[r_pos, r_vel, r_rad, t_dir.shallow_clone(), t_dist / s.far, r_rest], -1);
-    let humans =
-        Tensor::cat(&[batch.humans.narrow(-1, 0, 2) / s.near, batch.humans.narrow(-1, 2, 2) / s.speed, batch.humans.narrow(-1, 4, 1)], -1);
-    let (p_dir, p_dist) = direction(&batch.pois.narrow(-1, 0, 2));
-    let pois = Tensor::cat(&[batch.pois.narrow(-1, 0, 2) / s.far, p_dir, p_dist / s.far, batch.pois.narrow(-1, 2, 3)], -1);
+    let humans = Tensor::cat(&[raw_humans.narrow(-1, 0, 2) / s.near, raw_humans.narrow(-1, 2, 2) / s.speed, raw_humans.narrow(-1, 4, 1)], -1);
+    let (p_dir, p_dist) = direction(&raw_pois.narrow(-1, 0, 2));
+    let pois = Tensor::cat(&[raw_pois.narrow(-1, 0, 2) / s.far, p_dir, p_dist / s.far, raw_pois.narrow(-1, 2, 3)], -1);
 
     // Explicit local features, current frame.
-    let now = batch.robots.select(1, h - 1);
+    let now = raw_robots.select(1, h - 1);
     let me = now.select(1, 0);
     let own_vel = me.narrow(-1, 2, 2);
     let own_radius = me.narrow(-1, 4, 1);
@@ -173,7 +222,7 @@ pub fn scale(batch: &ObsBatch, s: &InputScales, kind: LocalFeatures) -> Scaled {
     let has_target = me.narrow(-1, 7, 1);
     let mates = now.narrow(1, 1, r - 1);
     let mate_valid = batch.robot_mask.select(1, h - 1).narrow(1, 1, r - 1);
-    let ped = batch.humans.select(1, h - 1);
+    let ped = raw_humans.select(1, h - 1);
     let ped_valid = batch.human_mask.select(1, h - 1);
     let mut parts = vec![
         &own_vel / s.speed,
@@ -188,7 +237,7 @@ pub fn scale(batch: &ObsBatch, s: &InputScales, kind: LocalFeatures) -> Scaled {
         parts.push(threat(&ped, &ped_valid, &own_vel, &own_radius, s));
     }
     let local = Tensor::cat(&parts, -1);
-    Scaled { robots, humans, pois, local }
+    Scaled { robots, humans, pois, local, turn }
 }
 
 /// Per-column factors of a critic input (global state, the robot one-hot,
@@ -238,8 +287,8 @@ mod tests {
         o.human_mask.fill(true);
         let batch = ObsBatch::new(&[&o], &layout, Device::Cpu);
         let s = InputScales::new(&cfg);
-        let near: Vec<f32> = scale(&batch, &s, LocalFeatures::Nearest).local.view([-1]).try_into().unwrap();
-        let all: Vec<f32> = scale(&batch, &s, LocalFeatures::Threat).local.view([-1]).try_into().unwrap();
+        let near: Vec<f32> = scale(&batch, &s, LocalFeatures::Nearest, Axes::World).local.view([-1]).try_into().unwrap();
+        let all: Vec<f32> = scale(&batch, &s, LocalFeatures::Threat, Axes::World).local.view([-1]).try_into().unwrap();
         assert_eq!((near.len() as i64, all.len() as i64), (local_features(LocalFeatures::Nearest), local_features(LocalFeatures::Threat)));
         assert_eq!(near[..], all[..near.len()], "threat features are appended to the nearest ones");
         let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5);

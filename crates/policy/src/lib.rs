@@ -20,7 +20,7 @@ pub mod profile;
 
 pub use batch::{ObsBatch, Packed};
 pub use config::{
-    DiffusionConfig, DiffusionGradient, EntitySlots, HypergraphConfig, LearnedMethod, LocalFeatures, LocalMean, PoiTokens, PolicyConfig,
+    Axes, DiffusionConfig, DiffusionGradient, EntitySlots, HypergraphConfig, LearnedMethod, LocalFeatures, LocalMean, PoiTokens, PolicyConfig,
     PolicyConfigError, Precision,
 };
 pub use features::InputScales;

@@ -21,7 +21,7 @@ use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::batch::{ObsBatch, Packed};
-use crate::config::{EntitySlots, LearnedMethod, LocalFeatures, LocalMean, PolicyConfig};
+use crate::config::{Axes, EntitySlots, LearnedMethod, LocalFeatures, LocalMean, PolicyConfig};
 use crate::diffusion::Diffusion;
 use crate::encoder::{SpatialTemporal, counted_linear, linear};
 use crate::features::{self, HUMAN_WIDTH, InputScales, POI_WIDTH};
@@ -145,6 +145,20 @@ pub struct TrainOutput {
     pub macro_logits: Option<Tensor>,
 }
 
+/// What [`ActorCritic::packed_features`] gives, in the packed batch's
+/// original row order: ego features `[B, d]`, POI features `[B, P, d]`,
+/// explicit local features, the rows' axes (see
+/// [`features::Scaled::turn`]), action masks `[B, P]`, and the most
+/// diffusion iterations of any group.
+struct PackedFeatures {
+    ego: Tensor,
+    pois: Tensor,
+    local: Tensor,
+    turn: Option<Tensor>,
+    mask: Tensor,
+    iterations: i64,
+}
+
 /// The networks of one learned method.
 #[derive(Debug)]
 pub struct ActorCritic {
@@ -158,6 +172,7 @@ pub struct ActorCritic {
     log_std_bounds: (f64, f64),
     local_mean: LocalMean,
     local_features: LocalFeatures,
+    axes: Axes,
     critic_scale: Tensor,
     critic_norm: nn::LayerNorm,
     macro_critic: Mlp,
@@ -222,6 +237,7 @@ impl ActorCritic {
             log_std_bounds: (cfg.log_std_min, cfg.log_std_max),
             local_mean: cfg.local_mean,
             local_features: cfg.local_features,
+            axes: cfg.axes,
             critic_scale,
             critic_norm,
             macro_critic,
@@ -268,7 +284,7 @@ impl ActorCritic {
     /// The inputs of the two actor heads, `[B, P, 2d]` and `[B, d +
     /// local features]`, and the scaled batch they came from (diagnostics).
     fn head_inputs(&self, batch: &ObsBatch) -> (Tensor, Tensor, features::Scaled) {
-        let x = features::scale(batch, &self.scales, self.local_features);
+        let x = features::scale(batch, &self.scales, self.local_features, self.axes);
         let f = self.features(batch, &x, &mut Laps::default());
         (Self::macro_input(&f.ego, &f.pois), Self::local_input(&f.ego, &x.local), x)
     }
@@ -286,10 +302,10 @@ impl ActorCritic {
 
     /// Both heads on every row: ego `[B, d]`, POI features `[B, P, d]`,
     /// local features and action masks `[B, P]`.
-    fn outputs(&self, ego: &Tensor, pois: &Tensor, local: &Tensor, action_mask: &Tensor, iterations: i64) -> ActorOutput {
+    fn outputs(&self, ego: &Tensor, pois: &Tensor, local: &Tensor, turn: Option<&Tensor>, action_mask: &Tensor, iterations: i64) -> ActorOutput {
         ActorOutput {
             macro_logits: self.macro_logits(&Self::macro_input(ego, pois), action_mask),
-            local_mean: self.local_mean(&Self::local_input(ego, local)),
+            local_mean: self.local_mean(&Self::local_input(ego, local), turn),
             local_log_std: self.actor_log_std(),
             diffusion_iterations: iterations,
         }
@@ -304,15 +320,17 @@ impl ActorCritic {
         self.macro_head.forward(macro_in).squeeze_dim(-1).masked_fill(&action_mask.logical_not(), MASKED_LOGIT)
     }
 
-    fn local_mean(&self, local_in: &Tensor) -> Tensor {
-        mean_velocity(&self.local_head.forward(local_in), self.local_mean, self.scales.speed)
+    /// The mean velocity `[B, 2]` in world axes; `turn`: the rows' axes under [`Axes::Target`].
+    fn local_mean(&self, local_in: &Tensor, turn: Option<&Tensor>) -> Tensor {
+        let mean = mean_velocity(&self.local_head.forward(local_in), self.local_mean, self.scales.speed);
+        turn.map_or(mean.shallow_clone(), |t| features::out_of_axes(&mean, t))
     }
 
     /// The actor for a batch of robot observations.
     pub fn actor(&self, batch: &ObsBatch) -> ActorOutput {
-        let x = features::scale(batch, &self.scales, self.local_features);
+        let x = features::scale(batch, &self.scales, self.local_features, self.axes);
         let f = self.features(batch, &x, &mut Laps::default());
-        self.outputs(&f.ego, &f.pois, &x.local, &batch.action_mask, f.iterations)
+        self.outputs(&f.ego, &f.pois, &x.local, x.turn.as_ref(), &batch.action_mask, f.iterations)
     }
 
     /// `obs` as the encoder takes them: packed into groups under
@@ -329,15 +347,16 @@ impl ActorCritic {
 
     /// Ego features `[B, d]`, POI features `[B, P, d]`, explicit local
     /// features and action masks of a packed batch, in its original row order.
-    fn packed_features(&self, packed: &Packed, laps: &mut Laps) -> (Tensor, Tensor, Tensor, Tensor, i64) {
-        let (mut ego, mut pois, mut local, mut mask, mut iterations) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), 0);
+    fn packed_features(&self, packed: &Packed, laps: &mut Laps) -> PackedFeatures {
+        let (mut ego, mut pois, mut local, mut turn, mut mask, mut iterations) = (vec![], vec![], vec![], vec![], vec![], 0);
         for batch in &packed.groups {
-            let x = features::scale(batch, &self.scales, self.local_features);
+            let x = features::scale(batch, &self.scales, self.local_features, self.axes);
             laps.lap("batch building");
             let f = self.features(batch, &x, laps);
             ego.push(f.ego);
             pois.push(f.pois);
             local.push(x.local);
+            turn.extend(x.turn);
             mask.push(batch.action_mask.shallow_clone());
             iterations = iterations.max(f.iterations);
         }
@@ -345,25 +364,27 @@ impl ActorCritic {
             let all = Tensor::cat(parts, 0);
             packed.inverse.as_ref().map_or_else(|| all.shallow_clone(), |inv| all.index_select(0, inv))
         };
-        (rows(&ego), rows(&pois), rows(&local), rows(&mask), iterations)
+        let turn = (!turn.is_empty()).then(|| rows(&turn));
+        PackedFeatures { ego: rows(&ego), pois: rows(&pois), local: rows(&local), turn, mask: rows(&mask), iterations }
     }
 
     /// [`ActorCritic::actor`] of a packed batch (see [`ActorCritic::pack`]).
     pub fn actor_packed(&self, packed: &Packed) -> ActorOutput {
-        let (ego, pois, local, mask, iterations) = self.packed_features(packed, &mut Laps::default());
-        self.outputs(&ego, &pois, &local, &mask, iterations)
+        let f = self.packed_features(packed, &mut Laps::default());
+        self.outputs(&f.ego, &f.pois, &f.local, f.turn.as_ref(), &f.mask, f.iterations)
     }
 
     /// The actor for a PPO minibatch: rows `[0, n_local)` are local-action
     /// samples, the rest macro-action samples. One encoder pass per group
     /// over all rows; each head runs on its own rows only.
     pub fn actor_split(&self, packed: &Packed, n_local: i64, laps: &mut Laps) -> TrainOutput {
-        let (ego, pois, local, mask, _) = self.packed_features(packed, laps);
-        let n_macro = ego.size()[0] - n_local;
-        let local_mean = self.local_mean(&Self::local_input(&ego.narrow(0, 0, n_local), &local.narrow(0, 0, n_local)));
+        let f = self.packed_features(packed, laps);
+        let n_macro = f.ego.size()[0] - n_local;
+        let turn = f.turn.map(|t| t.narrow(0, 0, n_local));
+        let local_mean = self.local_mean(&Self::local_input(&f.ego.narrow(0, 0, n_local), &f.local.narrow(0, 0, n_local)), turn.as_ref());
         let macro_logits = (n_macro > 0).then(|| {
-            let macro_in = Self::macro_input(&ego.narrow(0, n_local, n_macro), &pois.narrow(0, n_local, n_macro));
-            self.macro_logits(&macro_in, &mask.narrow(0, n_local, n_macro))
+            let macro_in = Self::macro_input(&f.ego.narrow(0, n_local, n_macro), &f.pois.narrow(0, n_local, n_macro));
+            self.macro_logits(&macro_in, &f.mask.narrow(0, n_local, n_macro))
         });
         laps.lap("heads");
         TrainOutput { local_mean, local_log_std: self.actor_log_std(), macro_logits }
@@ -769,6 +790,67 @@ mod tests {
         let legal = ObsBatch::new(&rows[n_local as usize..], &layout, Device::Cpu).action_mask.to_kind(Kind::Float);
         let (am, bm) = (a.macro_logits.unwrap() * &legal, b.macro_logits.unwrap() * &legal);
         assert!(diff(&am, &bm) < 1e-4, "{}", diff(&am, &bm));
+    }
+
+    /// `o` with the whole scene turned by `angle` about the ego robot: every
+    /// position, velocity and target offset rotated.
+    fn turned(o: &Observation, layout: &ObsLayout, angle: f64) -> Observation {
+        let (c, s) = (angle.cos() as f32, angle.sin() as f32);
+        let rot = |row: &mut [f32], col: usize| {
+            let (x, y) = (row[col], row[col + 1]);
+            row[col] = c * x - s * y;
+            row[col + 1] = s * x + c * y;
+        };
+        let mut t = o.clone();
+        for row in t.robots.chunks_mut(layout.robot_features()) {
+            [0, 2, 5].into_iter().for_each(|col| rot(row, col));
+        }
+        for row in t.humans.chunks_mut(HUMAN_FEATURES) {
+            [0, 2].into_iter().for_each(|col| rot(row, col));
+        }
+        for row in t.pois.chunks_mut(POI_FEATURES) {
+            rot(row, 0);
+        }
+        t
+    }
+
+    /// Under `axes = "target"` the actor is equivariant to turning the
+    /// scene: the mean velocity turns with it and the macro logits stay, for
+    /// every method, padded and packed; under world axes the velocity does
+    /// not turn with the scene (so the check can fail).
+    #[test]
+    fn target_axes_turn_the_velocity_with_the_scene() {
+        let (_, layout, all, _) = paper_observations();
+        let angle = 2.0f64;
+        let spun: Vec<Observation> = all.iter().map(|o| turned(o, &layout, angle)).collect();
+        let (rows, spun_rows): (Vec<&Observation>, Vec<&Observation>) = (all.iter().collect(), spun.iter().collect());
+        let (batch, spun_batch) = (ObsBatch::new(&rows, &layout, Device::Cpu), ObsBatch::new(&spun_rows, &layout, Device::Cpu));
+        let by_angle = Tensor::from_slice(&[angle.cos() as f32, angle.sin() as f32]).view([1, 2]).expand([rows.len() as i64, 2], false);
+        let legal = batch.action_mask.to_kind(Kind::Float);
+        let diff = |x: &Tensor, y: &Tensor| (x - y).abs().max().double_value(&[]);
+        for method in LearnedMethod::ALL {
+            for axes in [Axes::Target, Axes::World] {
+                let policy = PolicyConfig { axes, ..PolicyConfig::default() };
+                let (_vs, m) = crate::init::seeded(0, || {
+                    let vs = VarStore::new(Device::Cpu);
+                    let m = ActorCritic::new(&vs.root(), method, &policy, &layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
+                    (vs, m)
+                });
+                let (a, b) = (m.actor(&batch), m.actor(&spun_batch));
+                let expected = features::out_of_axes(&a.local_mean, &by_angle);
+                let size = a.local_mean.abs().max().double_value(&[]);
+                let turn_error = diff(&expected, &b.local_mean) / size;
+                if axes == Axes::World {
+                    assert!(turn_error > 0.05, "{method:?}: world axes should not be equivariant ({turn_error})");
+                    continue;
+                }
+                assert!(turn_error < 1e-3, "{method:?}: {turn_error}");
+                let logit_error = diff(&(a.macro_logits * &legal), &(b.macro_logits * &legal));
+                assert!(logit_error < 1e-3, "{method:?}: {logit_error}");
+                let packed = m.actor_split(&m.pack(&spun_rows, Device::Cpu, 0), rows.len() as i64, &mut Laps::default());
+                assert!(diff(&packed.local_mean, &b.local_mean) / size < 1e-4, "{method:?}: packed differs from padded");
+            }
+        }
     }
 
     /// bf16 activations in the encoder stay close to fp32 with the same

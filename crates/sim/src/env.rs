@@ -554,8 +554,9 @@ impl Env {
         let any_left = self.pois.iter().any(|p| p.visited_by.is_none());
         let dc = &self.cfg.decisions;
         let every = dc.interval.map(|iv| ((iv / dt).round() as u32).max(1));
-        for robot in &mut self.robots {
-            let free = robot.target.is_none_or(|t| self.pois[t].visited_by.is_some());
+        for i in 0..self.robots.len() {
+            let free = !self.is_unvisited(self.robots[i].target);
+            let robot = &mut self.robots[i];
             // Reallocation: a pedestrian newly near the current target, or the interval.
             let near = match (robot.target, dc.pedestrian_near_target) {
                 (Some(t), Some(d)) if !free => self.humans.iter().any(|h| h.position.distance(self.pois[t].position) <= d),
@@ -783,6 +784,11 @@ impl Env {
     /// start of an episode).
     pub fn history(&self) -> &VecDeque<Frame> {
         &self.history
+    }
+    /// Whether `target` is a POI that no robot has visited yet (`None` or an
+    /// index out of range: no).
+    pub fn is_unvisited(&self, target: Option<usize>) -> bool {
+        target.is_some_and(|t| self.pois.get(t).is_some_and(|p| p.visited_by.is_none()))
     }
     pub fn unvisited(&self) -> impl Iterator<Item = usize> + '_ {
         self.pois.iter().enumerate().filter(|(_, p)| p.visited_by.is_none()).map(|(i, _)| i)

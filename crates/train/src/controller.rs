@@ -202,7 +202,7 @@ impl BatchController for LearnedController<'_> {
 /// decision of this step, else the robot's own).
 fn stop_idle(env: &Env, targets: &[Option<usize>], velocities: &mut [DVec2]) {
     for ((r, t), v) in env.robots().iter().zip(targets).zip(velocities) {
-        if t.or(r.target).is_none_or(|t| env.pois()[t].visited_by.is_some()) {
+        if !env.is_unvisited(t.or(r.target)) {
             *v = DVec2::ZERO;
         }
     }
