@@ -38,6 +38,7 @@ impl Experiment {
         exp.sim.validate().map_err(|e| anyhow::anyhow!("{origin}: sim.{e}"))?;
         exp.policy.validate().map_err(|e| anyhow::anyhow!("{origin}: policy.{e}"))?;
         exp.train.validate().map_err(|e| anyhow::anyhow!("{origin}: train.{e}"))?;
+        exp.train.rollout_sim(&exp.sim).map_err(|e| anyhow::anyhow!("{origin}: train.{e}"))?;
         if let Err((field, expected, got)) = exp.baselines.orca.check() {
             bail!("{origin}: baselines.orca.{field}: expected {expected}, got {got}");
         }

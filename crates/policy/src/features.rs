@@ -209,7 +209,8 @@ pub fn scale(batch: &ObsBatch, s: &InputScales, kind: LocalFeatures, axes: Axes)
     let (t_dir, t_dist) = direction(&raw_robots.narrow(-1, 5, 2));
     let r_rest = raw_robots.narrow(-1, 7, sz[3] - 7);
     let robots = Tensor::cat(&[r_pos, r_vel, r_rad, t_dir.shallow_clone(), t_dist / s.far, r_rest], -1);
-    let humans = Tensor::cat(&[raw_humans.narrow(-1, 0, 2) / s.near, raw_humans.narrow(-1, 2, 2) / s.speed, raw_humans.narrow(-1, 4, 1)], -1);
+    let humans =
+        Tensor::cat(&[raw_humans.narrow(-1, 0, 2) / s.near, raw_humans.narrow(-1, 2, 2) / s.speed, raw_humans.narrow(-1, 4, 1)], -1);
     let (p_dir, p_dist) = direction(&raw_pois.narrow(-1, 0, 2));
     let pois = Tensor::cat(&[raw_pois.narrow(-1, 0, 2) / s.far, p_dir, p_dist / s.far, raw_pois.narrow(-1, 2, 3)], -1);
 

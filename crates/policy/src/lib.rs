@@ -20,8 +20,8 @@ pub mod profile;
 
 pub use batch::{ObsBatch, Packed};
 pub use config::{
-    Axes, DiffusionConfig, DiffusionGradient, EntitySlots, HypergraphConfig, LearnedMethod, LocalFeatures, LocalMean, PoiTokens, PolicyConfig,
-    PolicyConfigError, Precision,
+    Axes, DiffusionConfig, DiffusionGradient, EntitySlots, HypergraphConfig, LearnedMethod, LocalFeatures, LocalMean, PoiTokens,
+    PolicyConfig, PolicyConfigError, Precision,
 };
 pub use features::InputScales;
 pub use model::{ActorCritic, ActorOutput, Diagnostics, PACK_MIN_ROWS, TrainOutput, critic_input_into, critic_input_len};

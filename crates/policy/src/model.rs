@@ -302,7 +302,15 @@ impl ActorCritic {
 
     /// Both heads on every row: ego `[B, d]`, POI features `[B, P, d]`,
     /// local features and action masks `[B, P]`.
-    fn outputs(&self, ego: &Tensor, pois: &Tensor, local: &Tensor, turn: Option<&Tensor>, action_mask: &Tensor, iterations: i64) -> ActorOutput {
+    fn outputs(
+        &self,
+        ego: &Tensor,
+        pois: &Tensor,
+        local: &Tensor,
+        turn: Option<&Tensor>,
+        action_mask: &Tensor,
+        iterations: i64,
+    ) -> ActorOutput {
         ActorOutput {
             macro_logits: self.macro_logits(&Self::macro_input(ego, pois), action_mask),
             local_mean: self.local_mean(&Self::local_input(ego, local), turn),

@@ -41,7 +41,11 @@ struct Case {
 
 impl Case {
     fn name(&self) -> String {
-        if self.speed == 0.0 { "standing at M".to_string() } else { format!("{:4.0} deg {:.1} m/s {:+.0} s", self.angle, self.speed, self.offset) }
+        if self.speed == 0.0 {
+            "standing at M".to_string()
+        } else {
+            format!("{:4.0} deg {:.1} m/s {:+.0} s", self.angle, self.speed, self.offset)
+        }
     }
 
     /// The pedestrian's start and goal.

@@ -5,6 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use hsam_baselines::planner::OrcaPlannerConfig;
+use hsam_sim::SimConfig;
 
 use crate::controller::Local;
 use crate::imitate::ImitationConfig;
@@ -57,6 +58,13 @@ pub struct TrainConfig {
     /// (results/macro-critic/README.md).
     #[serde(default)]
     pub macro_gae_lambda: Option<f64>,
+    /// The ring (m) robots start on in training episodes only (the rollout's
+    /// envs), in place of `sim.robots.start_ring_radius`: a curriculum that
+    /// starts robots among the pedestrians more often (results/encounters/README.md).
+    /// Validation, evaluation and the checkpoint's sim config keep the sim's
+    /// ring. Absent: the sim's.
+    #[serde(default)]
+    pub start_ring_radius: Option<f64>,
     /// PPO ratio clip ε (paper: 0.2).
     #[serde(default = "d_clip")]
     pub clip_coef: f64,
@@ -176,6 +184,7 @@ impl Default for TrainConfig {
             gamma: d_gamma(),
             gae_lambda: d_lambda(),
             macro_gae_lambda: None,
+            start_ring_radius: None,
             clip_coef: d_clip(),
             ent_coef: d_ent(),
             local_ent_coef: None,
@@ -203,6 +212,20 @@ pub struct TrainConfigError {
 }
 
 impl TrainConfig {
+    /// The sim config of the rollout's envs: `sim` with [`TrainConfig::start_ring_radius`]
+    /// applied, validated like any sim config (the ring must fit the robots and the world).
+    pub fn rollout_sim(&self, sim: &SimConfig) -> Result<SimConfig, TrainConfigError> {
+        let Some(r) = self.start_ring_radius else { return Ok(sim.clone()) };
+        let mut rollout = sim.clone();
+        rollout.robots.start_ring_radius = r;
+        rollout.validate().map_err(|e| TrainConfigError {
+            field: "start_ring_radius".to_string(),
+            expected: "a start ring that sim.robots.start_ring_radius could be",
+            got: format!("{r} (as sim.{e})"),
+        })?;
+        Ok(rollout)
+    }
+
     pub fn validate(&self) -> Result<(), TrainConfigError> {
         let e = |field: &str, expected, got: &dyn std::fmt::Display| {
             Err(TrainConfigError { field: field.to_string(), expected, got: got.to_string() })

@@ -125,7 +125,7 @@ const PARALLEL_ENVS: usize = 32;
 impl Trainer {
     pub(crate) fn new_slot(&mut self) -> Result<Slot, TrainError> {
         let seed = self.next_seed();
-        let env = Env::new(self.sim.clone(), seed)?;
+        let env = Env::new(self.rollout_sim.clone(), seed)?;
         let n = env.robots().len();
         let mut rta = (!self.method.learns_allocation()).then(Allocator::rta);
         if let Some(a) = &mut rta {

@@ -49,6 +49,8 @@ pub enum TrainError {
     NonFinite { iteration: u64, what: String },
     #[error("checkpoint: {0}")]
     Checkpoint(String),
+    #[error("config: {0}")]
+    Config(String),
     #[error("{0}")]
     Eval(#[from] hsam_eval::EvalError),
 }
@@ -152,6 +154,8 @@ pub struct TrainState {
 
 pub struct Trainer {
     pub sim: SimConfig,
+    /// The rollout envs' config: `sim` with `train.start_ring_radius` applied.
+    pub(crate) rollout_sim: SimConfig,
     pub policy: PolicyConfig,
     pub train: TrainConfig,
     pub method: LearnedMethod,
@@ -190,6 +194,7 @@ impl Trainer {
         device: Device,
     ) -> Result<Self, TrainError> {
         tch::set_num_threads(train.threads);
+        let rollout_sim = train.rollout_sim(&sim).map_err(|e| TrainError::Config(format!("train.{e}")))?;
         let layout = ObsLayout::new(&sim);
         let (vs, net) = hsam_policy::init::seeded(seed as i64, || {
             let vs = VarStore::new(device);
@@ -202,6 +207,7 @@ impl Trainer {
         let shield = train.shield.clone().map(OrcaPlanner::new);
         let mut t = Self {
             sim,
+            rollout_sim,
             policy,
             train,
             method,
@@ -345,7 +351,7 @@ impl Trainer {
                 self.train.num_envs
             )));
         } else {
-            self.slots = state.open_episodes.iter().map(|e| Slot::from_state(&self.sim, e)).collect::<Result<_, _>>()?;
+            self.slots = state.open_episodes.iter().map(|e| Slot::from_state(&self.rollout_sim, e)).collect::<Result<_, _>>()?;
         }
         Ok(())
     }

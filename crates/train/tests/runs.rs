@@ -431,3 +431,27 @@ fn a_macro_lambda_changes_the_macro_returns_and_is_validated() {
     let bad = TrainConfig { macro_gae_lambda: Some(1.5), ..TrainConfig::default() };
     assert_eq!(bad.validate().unwrap_err().field, "macro_gae_lambda");
 }
+
+/// `train.start_ring_radius` moves the robots' starts in the rollout's
+/// episodes only: the checkpoint's sim config, which validation and
+/// evaluation play, keeps its ring; a ring the robots cannot start on is
+/// refused with the field named.
+#[test]
+fn a_training_start_ring_moves_the_rollout_episodes_only() {
+    let (p, t) = small();
+    let make = |start_ring_radius| {
+        Trainer::new(sim(3), p.clone(), TrainConfig { start_ring_radius, ..t.clone() }, LearnedMethod::MlpSamarl, 1, Device::Cpu)
+    };
+    // Distances of the open episodes' robot starts from the centre (±0.5 m noise per axis).
+    let radii = |tr: &Trainer| -> Vec<f64> {
+        tr.checkpoint_meta().state.open_episodes.iter().flat_map(|e| e.env.robot_starts.iter().map(|s| s.length())).collect()
+    };
+    let (base, mut moved) = (make(None).unwrap(), make(Some(2.0)).unwrap());
+    assert!(radii(&base).iter().all(|r| (r - 3.0).abs() <= 0.75), "{:?}", radii(&base));
+    assert!(radii(&moved).iter().all(|r| (r - 2.0).abs() <= 0.75), "{:?}", radii(&moved));
+    moved.iterate().unwrap();
+    assert!(radii(&moved).iter().all(|r| (r - 2.0).abs() <= 0.75), "episodes begun after a reset start on the training ring");
+    assert_eq!(moved.checkpoint_meta().sim, sim(3));
+    let Err(e) = make(Some(100.0)) else { panic!("a 100 m ring in a 10 m world was accepted") };
+    assert!(e.to_string().contains("train.start_ring_radius"), "{e}");
+}
