@@ -61,8 +61,8 @@ pub struct TrainConfig {
     /// The ring (m) robots start on in training episodes only (the rollout's
     /// envs), in place of `sim.robots.start_ring_radius`: a curriculum that
     /// starts robots among the pedestrians more often (results/encounters/README.md).
-    /// Validation, evaluation and the checkpoint's sim config keep the sim's
-    /// ring. Absent: the sim's.
+    /// Validation, evaluation, the imitation warm start's demonstrations and
+    /// the checkpoint's sim config keep the sim's ring. Absent: the sim's.
     #[serde(default)]
     pub start_ring_radius: Option<f64>,
     /// PPO ratio clip ε (paper: 0.2).
