@@ -331,7 +331,10 @@ impl ActorCritic {
     /// The mean velocity `[B, 2]` in world axes; `turn`: the rows' axes under [`Axes::Target`].
     fn local_mean(&self, local_in: &Tensor, turn: Option<&Tensor>) -> Tensor {
         let mean = mean_velocity(&self.local_head.forward(local_in), self.local_mean, self.scales.speed);
-        turn.map_or(mean.shallow_clone(), |t| features::out_of_axes(&mean, t))
+        match turn {
+            Some(t) => features::out_of_axes(&mean, t),
+            None => mean,
+        }
     }
 
     /// The actor for a batch of robot observations.

@@ -159,10 +159,6 @@ fn play(cfg: &SimConfig, s: &EnvState, ctrl: &mut dyn Controller) -> Result<Outc
         if o.collided || o.reached.is_some() || env.is_done() {
             break;
         }
-        if std::env::var_os("TRACE").is_some() {
-            let r = &env.robots()[0];
-            eprintln!("{k} robot 0 at {:.2} v {:.2} target {:?}", r.position, r.velocity, r.target);
-        }
     }
     Ok(o)
 }
