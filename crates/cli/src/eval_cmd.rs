@@ -54,10 +54,20 @@ pub struct EvalArgs {
     quiet: bool,
 }
 
+/// `--split`: which scenarios a command plays.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-enum SplitArg {
+pub enum SplitArg {
     Test,
     Validation,
+}
+
+impl From<SplitArg> for Split {
+    fn from(s: SplitArg) -> Split {
+        match s {
+            SplitArg::Test => Split::Test,
+            SplitArg::Validation => Split::Validation,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -225,10 +235,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         .map(|(name, dir)| if names.iter().filter(|n| *n == name).count() > 1 { format!("{name}@{}", dir.display()) } else { name.clone() })
         .collect();
     let pool = pool(a.scenarios.threads)?;
-    let split = match a.split {
-        SplitArg::Test => Split::Test,
-        SplitArg::Validation => Split::Validation,
-    };
+    let split = Split::from(a.split);
     let seeds = scenario_seeds(split, a.scenarios.seed, a.scenarios.episodes);
     let variants = |p: &hsam_train::LoadedPolicy| {
         let mut v = vec![Variant::AsTrained];

@@ -72,12 +72,15 @@ struct RenderArgs {
     /// Method to play.
     #[arg(long, default_value = "greedy-orca")]
     method: Method,
-    /// Base seed of the test scenarios (as in `hsam eval`).
+    /// Base seed of the scenarios (as in `hsam eval`).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Which test episode of that base seed (0 = the first one `eval` plays).
+    /// Which episode of that base seed and split (0 = the first one `eval` plays, its first row in episodes.csv).
     #[arg(long, default_value_t = 0)]
     index: u64,
+    /// Which scenarios, as in `hsam eval --split`: `test` or `validation`.
+    #[arg(long, value_enum, default_value = "test")]
+    split: eval_cmd::SplitArg,
     /// Output GIF; the SVG is written beside it with the extension .svg.
     #[arg(long, default_value = "out/episode.gif")]
     out: PathBuf,
@@ -192,7 +195,7 @@ fn render(a: RenderArgs) -> Result<()> {
         (None, Some(p)) => Experiment::of_checkpoint(&p.meta),
         (None, None) => Experiment::parse(files::SHIPPED[0].1, files::SHIPPED[0].0)?,
     };
-    let seed = scenario_seed(Split::Test, a.seed, a.index);
+    let seed = scenario_seed(Split::from(a.split), a.seed, a.index);
     let (name, (m, traj)) = match &policy {
         Some(p) => {
             let mut ctrl = hsam_train::LearnedController::new(&p.net, hsam_train::ActionMode::Deterministic, tch::Device::Cpu)

@@ -121,6 +121,61 @@ fn smoke_eval_writes_every_report() {
     assert!(std::fs::read_dir(&out).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().ends_with(".tmp")));
 }
 
+/// `render --split S --index i` plays the scenario of row i of `eval --split S`'s
+/// episodes.csv (its seed column), on both splits, and the splits differ.
+#[test]
+fn render_plays_the_episode_eval_listed() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut seen = Vec::new();
+    for split in ["test", "validation"] {
+        let out = dir.path().join(split);
+        let o = hsam(&[
+            "eval",
+            "--quiet",
+            "--config",
+            "configs/tiny.toml",
+            "--method",
+            "greedy-astar",
+            "--episodes",
+            "3",
+            "--seed",
+            "5",
+            "--split",
+            split,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", text(&o).1);
+        let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+        let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let col = header.iter().position(|h| *h == "seed").unwrap();
+        let row2: Vec<&str> = csv.lines().nth(3).unwrap().split(',').collect();
+        let gif = dir.path().join(format!("{split}.gif"));
+        let o = hsam(&[
+            "render",
+            "--config",
+            "configs/tiny.toml",
+            "--method",
+            "greedy-astar",
+            "--seed",
+            "5",
+            "--split",
+            split,
+            "--index",
+            "2",
+            "--size",
+            "64",
+            "--out",
+            gif.to_str().unwrap(),
+        ]);
+        let (stdout, err) = text(&o);
+        assert!(o.status.success(), "{err}");
+        assert!(stdout.contains(&format!("(scenario seed {})", row2[col])), "{split}: {stdout} vs row {row2:?}");
+        seen.push(row2[col].to_string());
+    }
+    assert_ne!(seen[0], seen[1]);
+}
+
 #[test]
 fn smoke_render_check_config_bench() {
     let dir = tempfile::tempdir().unwrap();
