@@ -42,14 +42,23 @@ def observation_space(sim: _core.Sim) -> spaces.Dict:
     return spaces.Dict(
         {
             "robots": box(h, rc, rf),
-            "robot_mask": spaces.MultiBinary((h, rc)),
+            "robot_mask": binary(h, rc),
             "humans": box(h, hc, hf),
-            "human_mask": spaces.MultiBinary((h, hc)),
+            "human_mask": binary(h, hc),
             "pois": box(pc, pf),
-            "poi_mask": spaces.MultiBinary(pc),
-            "action_mask": spaces.MultiBinary(pc + 1),
+            "poi_mask": binary(pc),
+            "action_mask": binary(pc + 1),
         }
     )
+
+
+def binary(*shape: int) -> spaces.Space:
+    """0/1 entries of ``shape``: ``MultiBinary``, or an empty int8 ``Box``
+    where a count is 0 (a config without pedestrians), which gymnasium's
+    ``MultiBinary`` refuses."""
+    if all(n > 0 for n in shape):
+        return spaces.MultiBinary(shape if len(shape) > 1 else shape[0])
+    return spaces.Box(0, 1, shape, np.int8)
 
 
 def check_seed(seed: Any, name: str = "seed") -> int:

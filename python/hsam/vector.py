@@ -62,7 +62,10 @@ class VecEnv:
         steps where one ended, ``final_obs`` / ``final_state`` (stacked like
         ``obs``, zeros in the other rows); ``episode``: ``[E]`` arrays ``done``, ``allocation_score``,
         ``social_score``, ``outcome`` (0 success, 1 collision, 2 timeout, -1
-        running), ``scenario_seed`` of the ended episodes."""
+        running), ``scenario_seed`` of the ended episodes, and ``bystanders``
+        ``[E, R]``: the robots whose episode a teammate's crash ended under
+        ``collision_sharing = "collider_bootstrap"`` (cut, not ended: bootstrap
+        their returns, as ``parallel_env`` says with truncation)."""
         if not self._ready:
             raise ValueError("step: call reset() first")
         e, r = self.num_envs, self.num_robots

@@ -11,6 +11,16 @@ def test_parallel_api(config):
     parallel_api_test(hsam.parallel_env(config, seed=3), num_cycles=1000)
 
 
+def test_a_config_without_pedestrians_has_spaces_its_observations_lie_in():
+    """sim.humans.count = 0 is a valid config: empty pedestrian arrays, whose
+    mask space gymnasium's MultiBinary cannot describe."""
+    env = hsam.parallel_env("tiny", seed=3, **{"sim.humans.count": 0})
+    parallel_api_test(env, num_cycles=200)
+    obs, _ = env.reset()
+    assert obs["robot_0"]["human_mask"].shape[1] == 0
+    assert all(env.observation_space(a).contains(obs[a]) for a in env.agents)
+
+
 def test_observations_lie_in_their_spaces_along_whole_episodes():
     env = hsam.parallel_env("tiny", seed=1)
     rng = np.random.default_rng(0)
@@ -144,3 +154,37 @@ def test_plain_actions_fast_path_equals_the_checked_path_along_whole_episodes():
             assert [infos[a]["needs_decision"] for a in agents] == list(needs)
             steps += 1
     assert steps > 100
+
+
+CRASH = {
+    "sim.reward.collision_sharing": "collider_bootstrap",
+    "sim.robots.start_ring_radius": 2.0,
+    "sim.humans.count": 0,
+}
+
+
+def drive_0_and_1_together(obs):
+    """Robots 0 and 1 drive at each other (row 1 of each one's view is the
+    other), robot 2 stands still; a legal target for whoever must decide."""
+    actions = {}
+    for i, (a, o) in enumerate(sorted(obs.items())):
+        legal = np.flatnonzero(o["action_mask"])
+        v = o["robots"][-1, 1, :2].astype(np.float64) if i < 2 else np.zeros(2)
+        actions[a] = {"target": int(legal[0]), "velocity": v / max(np.linalg.norm(v), 1e-9)}
+    return actions
+
+
+def test_a_crash_cuts_the_bystanders_return_and_ends_the_colliders():
+    """Under collider_bootstrap the robots that crashed are terminated and
+    the teammate that did not is truncated (its return is bootstrapped);
+    under the default team sharing every robot is terminated."""
+    for sharing, bystander in (("collider_bootstrap", (False, True)), ("team", (True, False))):
+        env = hsam.parallel_env("3r5h10p", seed=0, **{**CRASH, "sim.reward.collision_sharing": sharing})
+        obs, _ = env.reset()
+        steps = 0
+        while env.agents:
+            obs, _, term, trunc, infos = env.step(drive_0_and_1_together(obs))
+            steps += 1
+        assert infos["robot_0"]["episode"]["outcome"] == "collision" and steps < 20
+        assert [(term[a], trunc[a]) for a in ("robot_0", "robot_1")] == [(True, False)] * 2
+        assert (term["robot_2"], trunc["robot_2"]) == bystander, sharing

@@ -84,3 +84,29 @@ def test_vec_env_reset_seed_restarts_the_episodes():
     assert same(a, b) and not same(a, c)
     # Env 0 under seed 1 is env 1 under seed 0.
     assert all(np.array_equal(c[k][0], a[k][1]) for k in KEYS)
+
+
+def test_vec_env_reports_a_crash_s_bystanders_like_parallel_env():
+    """infos["episode"]["bystanders"] [E, R] is true exactly where
+    parallel_env truncates a robot whose episode a teammate's crash ended
+    (collider_bootstrap), and false along the rest of the episode."""
+    from test_parallel_env import CRASH, drive_0_and_1_together
+
+    vec = hsam.VecEnv("3r5h10p", 1, 0, **CRASH)
+    single = hsam.parallel_env("3r5h10p", seed=0, **CRASH)
+    agents = single.possible_agents
+    vec.reset()
+    obs, _ = single.reset()
+    seen = []
+    while single.agents:
+        act = drive_0_and_1_together(obs)
+        obs, _, term, trunc, _ = single.step(act)
+        targets = np.array([[act[a]["target"] for a in agents]])
+        vel = np.array([[act[a]["velocity"] for a in agents]])
+        _, _, vterm, vtrunc, vinfo = vec.step(targets, vel)
+        bys = vinfo["episode"]["bystanders"]
+        assert bys.shape == (1, len(agents)) and bys.dtype == np.bool_
+        assert list(bys[0]) == [bool(trunc[a]) and not vtrunc[0] for a in agents]
+        seen.append(list(bys[0]))
+    assert seen[-1] == [False, False, True] and bool(vterm[0])
+    assert not any(any(b) for b in seen[:-1])

@@ -181,7 +181,10 @@ impl VecSim {
     /// conflicts, final, ended)`; `final` = `(obs, needs_decision, state)` of
     /// the ended episodes (zeros elsewhere), `None` when none ended; `ended` a dict of `[envs]`
     /// arrays: `done`, `allocation_score`, `social_score`, `outcome`
-    /// (0 success, 1 collision, 2 timeout, -1 running), `scenario_seed`.
+    /// (0 success, 1 collision, 2 timeout, -1 running), `scenario_seed`, and
+    /// `bystanders` `[envs, robots]`: robots whose episode a teammate's crash
+    /// ended under `collision_sharing = "collider_bootstrap"` (their returns
+    /// are cut, not ended: bootstrap them).
     #[allow(clippy::type_complexity)]
     fn step<'py>(
         &mut self,
@@ -196,6 +199,7 @@ impl VecSim {
         let mut buf = ObsBuf::new(sizes, e);
         let mut rewards = vec![0f32; e * r];
         let mut conflicts = vec![false; e * r];
+        let mut bystanders = vec![false; e * r];
         let mut ended = vec![Ended::default(); e];
         let (slots, helpers) = (&mut self.slots, self.helpers.as_ref());
         // Check every env's action before stepping any, so an error leaves all envs as they were.
@@ -204,16 +208,17 @@ impl VecSim {
             let c = &mut slot.conflicts;
             crate::act::fill(&slot.env, t, v, &mut slot.action, c).map_err(|msg| PyValueError::new_err(format!("env {n}: {msg}")))?;
         }
-        let work: Vec<_> =
-            slots.iter_mut().zip(buf.chunks()).zip(rewards.chunks_mut(r).zip(conflicts.chunks_mut(r)).zip(ended.iter_mut())).collect();
+        let per_env = rewards.chunks_mut(r).zip(conflicts.chunks_mut(r)).zip(bystanders.chunks_mut(r).zip(ended.iter_mut()));
+        let work: Vec<_> = slots.iter_mut().zip(buf.chunks()).zip(per_env).collect();
         py.detach(|| {
-            for_each_here_and_on_pool(helpers, work, |n, ((slot, obs), ((rew, conf), end))| {
+            for_each_here_and_on_pool(helpers, work, |n, ((slot, obs), ((rew, conf), (bys, end)))| {
                 slot.env.step_into(&slot.action, &mut slot.outcome).map_err(|e| format!("env {n}: {e}"))?;
                 slot.fold.observe(&slot.env, &slot.outcome);
                 for (x, &y) in rew.iter_mut().zip(&slot.outcome.rewards) {
                     *x = y as f32;
                 }
                 conf.copy_from_slice(&slot.conflicts);
+                bys.copy_from_slice(&slot.outcome.bystanders);
                 end.terminated = slot.outcome.terminated;
                 end.truncated = slot.outcome.truncated;
                 end.outcome = -1;
@@ -270,6 +275,7 @@ impl VecSim {
         )?;
         info.set_item("outcome", PyArray1::from_vec(py, ended.iter().map(|x| x.outcome).collect()))?;
         info.set_item("scenario_seed", PyArray1::from_vec(py, ended.iter().map(|x| x.seed).collect()))?;
+        info.set_item("bystanders", PyArray1::from_vec(py, bystanders).reshape(lead)?)?;
         let out = (
             obs,
             needs,
