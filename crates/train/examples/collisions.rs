@@ -38,7 +38,7 @@ fn state(env: &Env, out: &StepOutcome, i: usize) -> String {
 }
 
 fn main() -> Result<(), Box<dyn Error>> {
-    let (dir, episodes) = common::args("collisions", 200)?;
+    let (dir, episodes) = common::args("collisions RUN_DIR [EPISODES [METHOD]]", 200)?;
     let method = std::env::args().nth(3).map(|m| m.parse::<Method>()).transpose()?;
     let policy = common::load(&dir)?;
     let cfg = policy.meta.sim.clone();

@@ -164,7 +164,7 @@ fn play(cfg: &SimConfig, s: &EnvState, ctrl: &mut dyn Controller) -> Result<Outc
 }
 
 fn main() -> Result<(), Box<dyn Error>> {
-    let (dir, _) = common::args("encounters", 0)?;
+    let (dir, _) = common::args("encounters RUN_DIR", 0)?;
     let policy = common::load(&dir)?;
     let mut cfg = policy.meta.sim.clone();
     cfg.humans.goal_change_prob = 0.0;

@@ -40,7 +40,7 @@ struct Track {
 }
 
 fn main() -> Result<(), Box<dyn Error>> {
-    let (dir, episodes) = common::args("excursions", 200)?;
+    let (dir, episodes) = common::args("excursions RUN_DIR [EPISODES [deterministic|stochastic [RING]]]", 200)?;
     let mode = match std::env::args().nth(3).as_deref() {
         None | Some("deterministic") => ActionMode::Deterministic,
         Some("stochastic") => ActionMode::Stochastic,

@@ -87,7 +87,7 @@ impl<C: Controller> Controller for Measured<'_, C> {
 }
 
 fn main() -> Result<(), Box<dyn Error>> {
-    let (dir, episodes) = common::args("free_speed", 50)?;
+    let (dir, episodes) = common::args("free_speed RUN_DIR [EPISODES]", 50)?;
     let policy = common::load(&dir)?;
     let cfg = policy.meta.sim.clone();
     let (mut learned, mut greedy) = (Free::default(), Free::default());

@@ -19,7 +19,7 @@ fn shared(f: &TrajectoryFrame, i: usize, j: usize) -> bool {
 }
 
 fn main() -> Result<(), Box<dyn Error>> {
-    let (dir, episodes) = common::args("shared_targets", 200)?;
+    let (dir, episodes) = common::args("shared_targets RUN_DIR [EPISODES]", 200)?;
     let policy = common::load(&dir)?;
     let cfg = policy.meta.sim.clone();
     let (mut steps, mut shared_steps, mut robot_collisions, mut at_shared_target) = (0usize, 0usize, 0usize, 0usize);

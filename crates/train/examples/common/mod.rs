@@ -6,10 +6,11 @@ use std::error::Error;
 use hsam_train::{CheckpointMeta, LoadedPolicy};
 use tch::{Device, Tensor};
 
-/// The run (or exported) directory and the episode count (`episodes` if not given).
-pub fn args(example: &str, episodes: usize) -> Result<(String, usize), Box<dyn Error>> {
+/// The run (or exported) directory and the episode count (`episodes` if not
+/// given); `usage` is the example's usage line for a missing directory.
+pub fn args(usage: &str, episodes: usize) -> Result<(String, usize), Box<dyn Error>> {
     let mut args = std::env::args().skip(1);
-    let dir = args.next().ok_or_else(|| format!("usage: {example} RUN_DIR [EPISODES]"))?;
+    let dir = args.next().ok_or_else(|| format!("usage: {usage}"))?;
     let episodes = args.next().map_or(Ok(episodes), |s| s.parse())?;
     Ok((dir, episodes))
 }
