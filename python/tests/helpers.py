@@ -44,3 +44,23 @@ def toward_first_poi(observations):
         v = d / n if n > 1e-9 and (target != keep or me[7] > 0) else np.zeros(2)
         actions[a] = {"target": target, "velocity": v}
     return actions
+
+
+# Three robots on a 2 m ring, no pedestrians, crash costs for the colliders
+# only: drive_0_and_1_together crashes robots 0 and 1 within a few steps.
+CRASH = {
+    "sim.reward.collision_sharing": "collider_bootstrap",
+    "sim.robots.start_ring_radius": 2.0,
+    "sim.humans.count": 0,
+}
+
+
+def drive_0_and_1_together(obs):
+    """Robots 0 and 1 drive at each other (row 1 of each one's view is the
+    other), robot 2 stands still; a legal target for whoever must decide."""
+    actions = {}
+    for i, (a, o) in enumerate(sorted(obs.items())):
+        legal = np.flatnonzero(o["action_mask"])
+        v = o["robots"][-1, 1, :2].astype(np.float64) if i < 2 else np.zeros(2)
+        actions[a] = {"target": int(legal[0]), "velocity": v / max(np.linalg.norm(v), 1e-9)}
+    return actions

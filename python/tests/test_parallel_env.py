@@ -3,7 +3,7 @@ import pytest
 from pettingzoo.test import parallel_api_test
 
 import hsam
-from helpers import masked_random_actions, same
+from helpers import CRASH, drive_0_and_1_together, masked_random_actions, same
 
 
 @pytest.mark.parametrize("config", hsam.shipped_configs())
@@ -154,24 +154,6 @@ def test_plain_actions_fast_path_equals_the_checked_path_along_whole_episodes():
             assert [infos[a]["needs_decision"] for a in agents] == list(needs)
             steps += 1
     assert steps > 100
-
-
-CRASH = {
-    "sim.reward.collision_sharing": "collider_bootstrap",
-    "sim.robots.start_ring_radius": 2.0,
-    "sim.humans.count": 0,
-}
-
-
-def drive_0_and_1_together(obs):
-    """Robots 0 and 1 drive at each other (row 1 of each one's view is the
-    other), robot 2 stands still; a legal target for whoever must decide."""
-    actions = {}
-    for i, (a, o) in enumerate(sorted(obs.items())):
-        legal = np.flatnonzero(o["action_mask"])
-        v = o["robots"][-1, 1, :2].astype(np.float64) if i < 2 else np.zeros(2)
-        actions[a] = {"target": int(legal[0]), "velocity": v / max(np.linalg.norm(v), 1e-9)}
-    return actions
 
 
 def test_a_crash_cuts_the_bystanders_return_and_ends_the_colliders():

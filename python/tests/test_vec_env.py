@@ -6,7 +6,7 @@ import textwrap
 import numpy as np
 
 import hsam
-from helpers import same
+from helpers import CRASH, drive_0_and_1_together, same
 
 KEYS = ("robots", "robot_mask", "humans", "human_mask", "pois", "poi_mask", "action_mask")
 
@@ -90,8 +90,6 @@ def test_vec_env_reports_a_crash_s_bystanders_like_parallel_env():
     """infos["episode"]["bystanders"] [E, R] is true exactly where
     parallel_env truncates a robot whose episode a teammate's crash ended
     (collider_bootstrap), and false along the rest of the episode."""
-    from test_parallel_env import CRASH, drive_0_and_1_together
-
     vec = hsam.VecEnv("3r5h10p", 1, 0, **CRASH)
     single = hsam.parallel_env("3r5h10p", seed=0, **CRASH)
     agents = single.possible_agents

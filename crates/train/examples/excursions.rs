@@ -19,8 +19,8 @@
 
 use std::error::Error;
 
-use hsam_eval::{Split, scenario_seeds};
-use hsam_sim::{Action, Controller, Env, Event, StepOutcome};
+use hsam_eval::{MetricsFold, Outcome, Split, scenario_seeds};
+use hsam_sim::{Action, Controller, Env, StepOutcome};
 use hsam_train::{ActionMode, LearnedController};
 use tch::Device;
 
@@ -62,12 +62,12 @@ fn main() -> Result<(), Box<dyn Error>> {
         let n = env.robots().len();
         let (mut action, mut out) = (Action::zeros(n), StepOutcome::default());
         let mut tracks = vec![Track::default(); n];
-        let mut collided = false;
+        let mut fold = MetricsFold::new(&env);
         while !env.is_done() {
             action.clear(n);
             ctrl.act(&env, &mut action).map_err(|e| e.to_string())?;
             env.step_into(&action, &mut out)?;
-            collided |= out.events.iter().any(|e| matches!(e, Event::Collision { .. }));
+            fold.observe(&env, &out);
             for (t, r) in tracks.iter_mut().zip(env.robots()) {
                 t.out = t.out.max(r.position.x.abs().max(r.position.y.abs()) - half);
                 if env.is_unvisited(r.target) {
@@ -77,7 +77,7 @@ fn main() -> Result<(), Box<dyn Error>> {
                 }
             }
         }
-        let timeout = !collided && env.unvisited().next().is_some();
+        let timeout = fold.finish(&env, seed).outcome == Outcome::Timeout;
         let left: Vec<usize> = tracks.iter().enumerate().filter(|(_, t)| t.out > MARGIN).map(|(i, _)| i).collect();
         timeouts += usize::from(timeout);
         episodes_out += usize::from(!left.is_empty());
