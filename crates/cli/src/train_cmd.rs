@@ -1,6 +1,7 @@
 //! `hsam train`: MAPPO training with a progress bar, a CSV log, periodic
 //! validation and atomic checkpoints.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
@@ -456,7 +457,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
 
 #[derive(Args)]
 pub struct PlotArgs {
-    /// Training run directories (train_log.csv, checkpoint.json); runs of one method form a band.
+    /// Training run directories (train_log.csv, checkpoint.json); runs that differ only in their seed form a band (the legend names the settings in which the others differ).
     #[arg(required = true, value_name = "DIR")]
     runs: Vec<PathBuf>,
     #[arg(long, value_enum, default_value = "mean-return")]
@@ -467,20 +468,26 @@ pub struct PlotArgs {
 }
 
 pub fn plot(a: PlotArgs) -> Result<()> {
-    let mut curves: Vec<hsam_render::plot::Curve> = Vec::new();
+    let mut runs = Vec::new();
     for dir in &a.runs {
         let rows = read_log(&dir.join("train_log.csv"), u64::MAX)?;
         if rows.is_empty() {
             bail!("{}: no training log rows", dir.join("train_log.csv").display());
         }
-        let label = match read_checkpoint_meta(dir) {
+        let (base, settings) = match read_checkpoint_meta(dir) {
             Ok(meta) => {
+                let meta = meta.upgraded().map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
                 let init = meta.state.imitation.as_ref().map_or(String::new(), |r| format!(", warm start: {}", r.demonstrator));
-                format!("{} on {}{init}", meta.state.method.label(), meta.sim.name)
+                (format!("{} on {}{init}", meta.state.method.label(), meta.sim.name), settings_of(&meta)?)
             }
-            Err(_) => dir.display().to_string(),
+            Err(_) => (dir.display().to_string(), BTreeMap::new()),
         };
         let run: Vec<(f64, f64)> = rows.iter().filter_map(|r| a.metric.pick(r).map(|v| (r.env_steps as f64, v))).collect();
+        runs.push((base, settings, run));
+    }
+    let keyed: Vec<(String, BTreeMap<String, String>)> = runs.iter().map(|(b, s, _)| (b.clone(), s.clone())).collect();
+    let mut curves: Vec<hsam_render::plot::Curve> = Vec::new();
+    for (label, (_, _, run)) in curve_labels(&keyed).into_iter().zip(runs) {
         match curves.iter_mut().find(|c| c.label == label) {
             Some(c) => c.runs.push(run),
             None => curves.push(hsam_render::plot::Curve { label, runs: vec![run] }),
@@ -493,4 +500,93 @@ pub fn plot(a: PlotArgs) -> Result<()> {
     write_atomic(&svg_path, hsam_render::plot::svg(&curves, &title, a.metric.label(), (900, 560))?.as_bytes())?;
     eprintln!("wrote {} and {}", a.out.display(), svg_path.display());
     Ok(())
+}
+
+/// A run's settings as `section.key = value` pairs, in the experiment file's
+/// names (`policy.axes`, `train.anneal_lr`, `sim.reward.…`), without the two
+/// that do not change its curve: where it stops (`train.total_steps`) and
+/// how many threads computed it (`train.threads`).
+fn settings_of(meta: &CheckpointMeta) -> Result<BTreeMap<String, String>> {
+    let mut out = BTreeMap::new();
+    for (section, value) in [
+        ("sim", serde_json::to_value(&meta.sim)?),
+        ("policy", serde_json::to_value(&meta.policy)?),
+        ("train", serde_json::to_value(&meta.train)?),
+    ] {
+        flatten(section, &value, &mut out);
+    }
+    out.remove("train.total_steps");
+    out.remove("train.threads");
+    Ok(out)
+}
+
+fn flatten(path: &str, value: &serde_json::Value, out: &mut BTreeMap<String, String>) {
+    match value {
+        serde_json::Value::Object(fields) => {
+            for (k, v) in fields {
+                flatten(&format!("{path}.{k}"), v, out);
+            }
+        }
+        serde_json::Value::String(s) => {
+            out.insert(path.to_string(), s.clone());
+        }
+        serde_json::Value::Null => {
+            out.insert(path.to_string(), "unset".to_string());
+        }
+        v => {
+            out.insert(path.to_string(), v.to_string());
+        }
+    }
+}
+
+/// Legend labels: each run's base label (method, config, warm start) plus
+/// every setting that is not the same for all runs of that base label, so
+/// that runs form one band exactly when they differ in nothing but the seed
+/// (e.g. world- and target-axes runs of one method and config are two curves).
+fn curve_labels(runs: &[(String, BTreeMap<String, String>)]) -> Vec<String> {
+    runs.iter()
+        .map(|(base, settings)| {
+            let group: Vec<&BTreeMap<String, String>> = runs.iter().filter(|(b, _)| b == base).map(|(_, s)| s).collect();
+            let differing: Vec<String> = settings
+                .iter()
+                .filter(|(k, v)| group.iter().any(|other| other.get(*k) != Some(*v)))
+                .map(|(k, v)| format!("{k} = {v}"))
+                .collect();
+            if differing.is_empty() { base.clone() } else { format!("{base} ({})", differing.join(", ")) }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(base: &str, pairs: &[(&str, &str)]) -> (String, BTreeMap<String, String>) {
+        (base.to_string(), pairs.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect())
+    }
+
+    #[test]
+    fn runs_form_one_band_exactly_when_their_settings_agree() {
+        let runs = [
+            run("Hyper-SAMARL on 3r5h10p", &[("policy.axes", "world"), ("train.anneal_lr", "false")]),
+            run("Hyper-SAMARL on 3r5h10p", &[("policy.axes", "target"), ("train.anneal_lr", "false")]),
+            run("Hyper-SAMARL on 3r5h10p", &[("policy.axes", "world"), ("train.anneal_lr", "false")]),
+            run("MLP-SAMARL on 3r5h10p", &[("policy.axes", "target"), ("train.anneal_lr", "true")]),
+            run("MLP-SAMARL on 3r5h10p", &[("policy.axes", "target"), ("train.anneal_lr", "true")]),
+        ];
+        let labels = curve_labels(&runs);
+        assert_eq!(labels[0], "Hyper-SAMARL on 3r5h10p (policy.axes = world)");
+        assert_eq!(labels[1], "Hyper-SAMARL on 3r5h10p (policy.axes = target)");
+        assert_eq!(labels[2], labels[0]);
+        assert_eq!(labels[3], "MLP-SAMARL on 3r5h10p", "settings shared by every run of a base label are not repeated");
+        assert_eq!(labels[4], labels[3]);
+    }
+
+    #[test]
+    fn a_setting_only_one_run_has_still_tells_it_apart() {
+        let runs = [run("m on c", &[("a", "1")]), run("m on c", &[("a", "1"), ("b", "2")])];
+        let labels = curve_labels(&runs);
+        assert_ne!(labels[0], labels[1]);
+        assert_eq!(labels[1], "m on c (b = 2)");
+    }
 }
