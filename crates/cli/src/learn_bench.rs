@@ -13,10 +13,11 @@ use clap::Args;
 use hsam_baselines::Method;
 use hsam_eval::{Split, Stat, Summary, scenario_seeds};
 use hsam_policy::LearnedMethod;
+use hsam_train::CheckpointMeta;
 use serde::Serialize;
 
 use crate::files::{Experiment, load_policy, read_checkpoint_meta, write_atomic};
-use crate::train_cmd::{Init, LogRow, parse_init, read_log};
+use crate::train_cmd::{Init, LogRow, parse_init, read_log, settings};
 
 #[derive(Args)]
 pub struct LearnBenchArgs {
@@ -101,8 +102,54 @@ pub struct LearnReport {
     pub baselines: Vec<Summary>,
 }
 
-fn train_run(a: &LearnBenchArgs, seed: u64, dir: &Path) -> Result<()> {
-    if let Ok(meta) = read_checkpoint_meta(dir)
+/// A run already in OUT must be the one this benchmark would train: the same
+/// method, seed, warm start and settings (except where it stops and its
+/// threads); otherwise its results would be reported under the wrong name.
+fn check_run_matches(a: &LearnBenchArgs, exp: &Experiment, seed: u64, dir: &Path, meta: &CheckpointMeta) -> Result<()> {
+    let meta = meta.upgraded().map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+    let init = match &meta.state.imitation {
+        Some(r) => format!("imitate:{}", r.demonstrator),
+        None => "scratch".to_string(),
+    };
+    for (what, run, asked) in [
+        ("method", meta.state.method.name().to_string(), a.method.name().to_string()),
+        ("seed", meta.state.seed.to_string(), seed.to_string()),
+        ("init", init, a.init.to_string()),
+    ] {
+        if run != asked {
+            bail!(
+                "{}: a run with {what} {run}, not the {asked} that this benchmark trains; move it away or choose another --out",
+                dir.display()
+            );
+        }
+    }
+    let mut train = exp.train.clone();
+    if let Some(n) = a.demos {
+        train.imitation.episodes = n;
+    }
+    let want = settings(&exp.sim, &exp.policy, &train)?;
+    let have = settings(&meta.sim, &meta.policy, &meta.train)?;
+    let differing: Vec<String> = want
+        .iter()
+        .filter(|(k, v)| have.get(*k) != Some(*v))
+        .map(|(k, v)| format!("{k} = {} (--config {}: {v})", have.get(k).map_or("absent", String::as_str), a.config.display()))
+        .collect();
+    if !differing.is_empty() {
+        bail!(
+            "{}: a run trained with other settings than --config's: {}; move it away or choose another --out",
+            dir.display(),
+            differing.join(", ")
+        );
+    }
+    Ok(())
+}
+
+fn train_run(a: &LearnBenchArgs, exp: &Experiment, seed: u64, dir: &Path) -> Result<()> {
+    let meta = read_checkpoint_meta(dir).ok();
+    if let Some(meta) = &meta {
+        check_run_matches(a, exp, seed, dir, meta)?;
+    }
+    if let Some(meta) = meta
         && meta.state.env_steps >= a.steps
     {
         eprintln!("seed {seed}: {} already trained to {} env steps", dir.display(), meta.state.env_steps);
@@ -244,7 +291,7 @@ pub fn learn(a: LearnBenchArgs) -> Result<()> {
     // Train, `jobs` runs at a time.
     for group in dirs.chunks(a.jobs) {
         std::thread::scope(|scope| {
-            let handles: Vec<_> = group.iter().map(|(s, d)| scope.spawn(|| train_run(&a, *s, d))).collect();
+            let handles: Vec<_> = group.iter().map(|(s, d)| scope.spawn(|| train_run(&a, &exp, *s, d))).collect();
             handles.into_iter().try_for_each(|h| h.join().map_err(|_| anyhow::anyhow!("a training thread panicked"))?)
         })?;
     }

@@ -507,12 +507,19 @@ pub fn plot(a: PlotArgs) -> Result<()> {
 /// that do not change its curve: where it stops (`train.total_steps`) and
 /// how many threads computed it (`train.threads`).
 fn settings_of(meta: &CheckpointMeta) -> Result<BTreeMap<String, String>> {
+    settings(&meta.sim, &meta.policy, &meta.train)
+}
+
+/// [`settings_of`] for an experiment's three sections.
+pub fn settings(
+    sim: &hsam_sim::SimConfig,
+    policy: &hsam_policy::PolicyConfig,
+    train: &hsam_train::TrainConfig,
+) -> Result<BTreeMap<String, String>> {
     let mut out = BTreeMap::new();
-    for (section, value) in [
-        ("sim", serde_json::to_value(&meta.sim)?),
-        ("policy", serde_json::to_value(&meta.policy)?),
-        ("train", serde_json::to_value(&meta.train)?),
-    ] {
+    for (section, value) in
+        [("sim", serde_json::to_value(sim)?), ("policy", serde_json::to_value(policy)?), ("train", serde_json::to_value(train)?)]
+    {
         flatten(section, &value, &mut out);
     }
     out.remove("train.total_steps");

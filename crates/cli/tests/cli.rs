@@ -480,6 +480,20 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     assert!(o.status.success() && err.contains("already trained"), "{err}");
     let again: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("learn.json")).unwrap()).unwrap();
     assert_eq!(again["pooled"], json["pooled"]);
+    // Runs in OUT that this benchmark would not have trained are refused, naming what differs.
+    let mut other_method = args.clone();
+    other_method[5] = "hyper-samarl".into();
+    let lr = dir.path().join("tiny-lr.toml");
+    std::fs::write(&lr, std::fs::read_to_string(&cfg).unwrap().replacen("[train]\n", "[train]\nlearning_rate = 0.001\n", 1)).unwrap();
+    let mut other_config = args.clone();
+    other_config[3] = lr.to_str().unwrap().into();
+    for (args, needle) in
+        [(other_method, "a run with method mlp-samarl, not the hyper-samarl"), (other_config, "train.learning_rate = 0.0005 (--config")]
+    {
+        let o = run(&args);
+        let err = text(&o).1;
+        assert!(!o.status.success() && err.contains(needle) && !err.contains("panicked"), "{err}");
+    }
     // Runs trained without snapshots have one checkpoint to offer.
     let o = run(&learn(&out, "32", "2", &["--checkpoints", "2"]));
     let err = text(&o).1;
