@@ -383,6 +383,9 @@ pub enum Metric {
     Sps,
 }
 
+/// The lowest explained variance a curve shows (any value below 0 is already worse than predicting the mean).
+const EV_FLOOR: f64 = -1.0;
+
 impl Metric {
     fn pick(self, r: &LogRow) -> Option<f64> {
         match self {
@@ -391,8 +394,11 @@ impl Metric {
             Metric::ValSocialScore => r.val_social_score,
             Metric::Entropy => Some(r.entropy),
             Metric::ApproxKl => Some(r.approx_kl),
-            Metric::ExplainedVariance => Some(r.explained_variance),
-            Metric::MacroExplainedVariance => r.macro_explained_variance,
+            // Explained variance is unbounded below (−60 in a critic's first
+            // iterations would flatten everything else): drawn at −1 there, as
+            // the axis label says.
+            Metric::ExplainedVariance => Some(r.explained_variance.max(EV_FLOOR)),
+            Metric::MacroExplainedVariance => r.macro_explained_variance.map(|v| v.max(EV_FLOOR)),
             Metric::LocalStd => r.local_std,
             Metric::Sps => Some(r.sps),
         }
@@ -404,8 +410,8 @@ impl Metric {
             Metric::ValSocialScore => "validation social score",
             Metric::Entropy => "policy entropy",
             Metric::ApproxKl => "approx. KL",
-            Metric::ExplainedVariance => "explained variance (local critic)",
-            Metric::MacroExplainedVariance => "explained variance (macro critic)",
+            Metric::ExplainedVariance => "explained variance (local critic; below −1 drawn at −1)",
+            Metric::MacroExplainedVariance => "explained variance (macro critic; below −1 drawn at −1)",
             Metric::LocalStd => "local-action std (m/s)",
             Metric::Sps => "env steps / s",
         }
