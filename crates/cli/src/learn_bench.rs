@@ -145,15 +145,12 @@ fn check_run_matches(a: &LearnBenchArgs, exp: &Experiment, seed: u64, dir: &Path
 }
 
 fn train_run(a: &LearnBenchArgs, exp: &Experiment, seed: u64, dir: &Path) -> Result<()> {
-    let meta = read_checkpoint_meta(dir).ok();
-    if let Some(meta) = &meta {
-        check_run_matches(a, exp, seed, dir, meta)?;
-    }
-    if let Some(meta) = meta
-        && meta.state.env_steps >= a.steps
-    {
-        eprintln!("seed {seed}: {} already trained to {} env steps", dir.display(), meta.state.env_steps);
-        return Ok(());
+    if let Ok(meta) = read_checkpoint_meta(dir) {
+        check_run_matches(a, exp, seed, dir, &meta)?;
+        if meta.state.env_steps >= a.steps {
+            eprintln!("seed {seed}: {} already trained to {} env steps", dir.display(), meta.state.env_steps);
+            return Ok(());
+        }
     }
     let exe = std::env::current_exe().context("cannot find the hsam executable")?;
     let mut cmd = Command::new(exe);

@@ -474,7 +474,7 @@ pub struct PlotArgs {
 }
 
 pub fn plot(a: PlotArgs) -> Result<()> {
-    let mut runs = Vec::new();
+    let (mut keys, mut runs) = (Vec::new(), Vec::new());
     for dir in &a.runs {
         let rows = read_log(&dir.join("train_log.csv"), u64::MAX)?;
         if rows.is_empty() {
@@ -484,16 +484,16 @@ pub fn plot(a: PlotArgs) -> Result<()> {
             Ok(meta) => {
                 let meta = meta.upgraded().map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
                 let init = meta.state.imitation.as_ref().map_or(String::new(), |r| format!(", warm start: {}", r.demonstrator));
-                (format!("{} on {}{init}", meta.state.method.label(), meta.sim.name), settings_of(&meta)?)
+                (format!("{} on {}{init}", meta.state.method.label(), meta.sim.name), settings(&meta.sim, &meta.policy, &meta.train)?)
             }
             Err(_) => (dir.display().to_string(), BTreeMap::new()),
         };
         let run: Vec<(f64, f64)> = rows.iter().filter_map(|r| a.metric.pick(r).map(|v| (r.env_steps as f64, v))).collect();
-        runs.push((base, settings, run));
+        keys.push((base, settings));
+        runs.push(run);
     }
-    let keyed: Vec<(String, BTreeMap<String, String>)> = runs.iter().map(|(b, s, _)| (b.clone(), s.clone())).collect();
     let mut curves: Vec<hsam_render::plot::Curve> = Vec::new();
-    for (label, (_, _, run)) in curve_labels(&keyed).into_iter().zip(runs) {
+    for (label, run) in curve_labels(&keys).into_iter().zip(runs) {
         match curves.iter_mut().find(|c| c.label == label) {
             Some(c) => c.runs.push(run),
             None => curves.push(hsam_render::plot::Curve { label, runs: vec![run] }),
@@ -512,11 +512,6 @@ pub fn plot(a: PlotArgs) -> Result<()> {
 /// names (`policy.axes`, `train.anneal_lr`, `sim.reward.…`), without the two
 /// that do not change its curve: where it stops (`train.total_steps`) and
 /// how many threads computed it (`train.threads`).
-fn settings_of(meta: &CheckpointMeta) -> Result<BTreeMap<String, String>> {
-    settings(&meta.sim, &meta.policy, &meta.train)
-}
-
-/// [`settings_of`] for an experiment's three sections.
 pub fn settings(
     sim: &hsam_sim::SimConfig,
     policy: &hsam_policy::PolicyConfig,
