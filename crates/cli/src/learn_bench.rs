@@ -17,6 +17,7 @@ use hsam_train::CheckpointMeta;
 use serde::Serialize;
 
 use crate::files::{Experiment, load_policy, read_checkpoint_meta, write_atomic};
+use crate::settings::differences;
 use crate::train_cmd::{Init, LogRow, parse_init, read_log, settings};
 
 #[derive(Args)]
@@ -129,11 +130,7 @@ fn check_run_matches(a: &LearnBenchArgs, exp: &Experiment, seed: u64, dir: &Path
     }
     let want = settings(&exp.sim, &exp.policy, &train)?;
     let have = settings(&meta.sim, &meta.policy, &meta.train)?;
-    let differing: Vec<String> = want
-        .iter()
-        .filter(|(k, v)| have.get(*k) != Some(*v))
-        .map(|(k, v)| format!("{k} = {} (--config {}: {v})", have.get(k).map_or("absent", String::as_str), a.config.display()))
-        .collect();
+    let differing = differences(&have, &want, &format!("--config {}", a.config.display()));
     if !differing.is_empty() {
         bail!(
             "{}: a run trained with other settings than --config's: {}; move it away or choose another --out",

@@ -7,6 +7,7 @@ mod eval_cmd;
 mod files;
 mod learn_bench;
 mod reproduce;
+mod settings;
 mod train_cmd;
 
 use std::path::PathBuf;

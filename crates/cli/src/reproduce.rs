@@ -18,6 +18,7 @@ use hsam_train::LoadedPolicy;
 
 use crate::eval_cmd::{Player, Rows, Scenarios, pool, progress_bar, row_label};
 use crate::files::{self, Experiment, peak_rss_mib, write_atomic};
+use crate::settings::{differences, flat};
 
 #[derive(Args)]
 pub struct ReproduceArgs {
@@ -49,26 +50,6 @@ struct Shipped {
     policy: Option<LoadedPolicy>,
 }
 
-/// The first path (`a.b.c`) where two JSON values differ.
-fn first_difference(a: &serde_json::Value, b: &serde_json::Value, path: &str) -> Option<String> {
-    use serde_json::Value;
-    match (a, b) {
-        (Value::Object(x), Value::Object(y)) => {
-            let keys = x.keys().chain(y.keys().filter(|k| !x.contains_key(*k)));
-            keys.filter_map(|k| {
-                let sub = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
-                match (x.get(k), y.get(k)) {
-                    (Some(u), Some(v)) => first_difference(u, v, &sub),
-                    _ => Some(sub),
-                }
-            })
-            .next()
-        }
-        _ if a == b => None,
-        _ => Some(path.to_string()),
-    }
-}
-
 /// Loads `dir` as the `method` policy for `exp`: the checkpoint must hold
 /// that method, trained on exactly `exp`'s scenarios (so that every row of a
 /// column plays the same scenarios under the same rules).
@@ -83,12 +64,12 @@ fn load_shipped(dir: &Path, method: LearnedMethod, exp: &Experiment, origin: &st
         );
     }
     if p.meta.sim != exp.sim {
-        let field = first_difference(&serde_json::to_value(&p.meta.sim)?, &serde_json::to_value(&exp.sim)?, "sim")
-            .unwrap_or_else(|| "sim".to_string());
+        let fields = differences(&flat("sim", &p.meta.sim)?, &flat("sim", &exp.sim)?, origin);
         bail!(
-            "{}: trained on a scenario that differs from {origin} at `{field}`; ship a policy trained on {origin}, \
+            "{}: trained on a scenario that differs from {origin}: {}; ship a policy trained on {origin}, \
              or evaluate this one on its own config with `hsam eval --checkpoint {}`",
             dir.display(),
+            fields.join(", "),
             dir.display()
         );
     }
@@ -248,16 +229,6 @@ mod tests {
         assert_eq!(thousands(999), "999");
         assert_eq!(thousands(1000), "1,000");
         assert_eq!(thousands(1_003_520), "1,003,520");
-    }
-
-    #[test]
-    fn first_difference_names_the_field() {
-        let a = serde_json::json!({"humans": {"count": 5, "radius": 0.3}, "name": "x"});
-        let b = serde_json::json!({"humans": {"count": 8, "radius": 0.3}, "name": "x"});
-        assert_eq!(first_difference(&a, &b, "sim").as_deref(), Some("sim.humans.count"));
-        assert_eq!(first_difference(&a, &a, "sim"), None);
-        let c = serde_json::json!({"humans": {"count": 5, "radius": 0.3}, "name": "x", "extra": 1});
-        assert_eq!(first_difference(&a, &c, "sim").as_deref(), Some("sim.extra"));
     }
 
     #[test]

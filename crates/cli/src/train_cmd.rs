@@ -14,6 +14,7 @@ use serde::Serialize;
 use tch::Device;
 
 use crate::files::{Experiment, RunLock, read_checkpoint, read_checkpoint_meta, write_atomic, write_checkpoint};
+use crate::settings::flat;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum DeviceArg {
@@ -517,34 +518,12 @@ pub fn settings(
     policy: &hsam_policy::PolicyConfig,
     train: &hsam_train::TrainConfig,
 ) -> Result<BTreeMap<String, String>> {
-    let mut out = BTreeMap::new();
-    for (section, value) in
-        [("sim", serde_json::to_value(sim)?), ("policy", serde_json::to_value(policy)?), ("train", serde_json::to_value(train)?)]
-    {
-        flatten(section, &value, &mut out);
-    }
+    let mut out = flat("sim", sim)?;
+    out.append(&mut flat("policy", policy)?);
+    out.append(&mut flat("train", train)?);
     out.remove("train.total_steps");
     out.remove("train.threads");
     Ok(out)
-}
-
-fn flatten(path: &str, value: &serde_json::Value, out: &mut BTreeMap<String, String>) {
-    match value {
-        serde_json::Value::Object(fields) => {
-            for (k, v) in fields {
-                flatten(&format!("{path}.{k}"), v, out);
-            }
-        }
-        serde_json::Value::String(s) => {
-            out.insert(path.to_string(), s.clone());
-        }
-        serde_json::Value::Null => {
-            out.insert(path.to_string(), "unset".to_string());
-        }
-        v => {
-            out.insert(path.to_string(), v.to_string());
-        }
-    }
 }
 
 /// Legend labels: each run's base label (method, config, warm start) plus

@@ -617,7 +617,10 @@ fn smoke_reproduce_writes_table_and_figure_and_refuses_wrong_checkpoints() {
     std::fs::write(&json, serde_json::to_string(&meta).unwrap()).unwrap();
     let o = hsam(&args);
     let err = text(&o).1;
-    assert!(!o.status.success() && err.contains("configs/3r5h10p.toml at `sim.humans.speed_max`"), "{err}");
+    assert!(
+        !o.status.success() && err.contains("differs from configs/3r5h10p.toml: sim.humans.speed_max = 1.4 (configs/3r5h10p.toml: "),
+        "{err}"
+    );
 }
 
 /// `hsam campaign`: a fresh start trains every run of the plan to its
