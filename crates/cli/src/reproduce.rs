@@ -19,6 +19,7 @@ use hsam_train::LoadedPolicy;
 use crate::eval_cmd::{Player, Rows, Scenarios, pool, progress_bar, row_label};
 use crate::files::{self, Experiment, peak_rss_mib, write_atomic};
 use crate::settings::{differences, flat};
+use crate::train_cmd::settings;
 
 #[derive(Args)]
 pub struct ReproduceArgs {
@@ -48,6 +49,8 @@ struct Shipped {
     config: String,
     dir: PathBuf,
     policy: Option<LoadedPolicy>,
+    /// Its policy and training settings where they differ from the config's.
+    recipe: Vec<String>,
 }
 
 /// Loads `dir` as the `method` policy for `exp`: the checkpoint must hold
@@ -135,7 +138,10 @@ fn provenance(shipped: &[Shipped]) -> String {
     );
     for s in shipped {
         let (dir, how) = match &s.policy {
-            Some(p) => (format!("`{}`", s.dir.display()), budget(p)),
+            Some(p) if s.recipe.is_empty() => (format!("`{}`", s.dir.display()), format!("{}; the config's settings", budget(p))),
+            Some(p) => {
+                (format!("`{}`", s.dir.display()), format!("{}; settings other than the config's: {}", budget(p), s.recipe.join(", ")))
+            }
             None => ("none shipped".to_string(), "–".to_string()),
         };
         let _ = writeln!(out, "| {} | {} | {dir} | {how} |", s.method.label(), s.config);
@@ -172,7 +178,15 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
         for method in LearnedMethod::ALL {
             let dir = a.checkpoints.join(&exp.sim.name).join(method.name());
             let policy = if dir.exists() { Some(load_shipped(&dir, method, exp, origin)?) } else { None };
-            shipped.push(Shipped { method, config: exp.sim.name.clone(), dir, policy });
+            let recipe = match &policy {
+                Some(p) => differences(
+                    &settings(&p.meta.sim, &p.meta.policy, &p.meta.train)?,
+                    &settings(&exp.sim, &exp.policy, &exp.train)?,
+                    origin,
+                ),
+                None => Vec::new(),
+            };
+            shipped.push(Shipped { method, config: exp.sim.name.clone(), dir, policy, recipe });
         }
     }
     let missing = shipped.iter().filter(|s| s.policy.is_none()).count();

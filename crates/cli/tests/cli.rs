@@ -583,7 +583,17 @@ fn smoke_reproduce_writes_table_and_figure_and_refuses_wrong_checkpoints() {
     }
     // The paper's values beside ours; learned rows without a shipped checkpoint say so.
     assert!(stdout.contains("(93)") && stdout.contains("(82)"), "{stdout}");
-    assert!(stdout.contains("`checkpoints/3r5h10p/mlp-samarl`") && stdout.contains("1,003,520 env steps"), "{stdout}");
+    // Each shipped row states its budget and every setting in which its training differs from the config.
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root().join("checkpoints/3r5h10p/mlp-samarl/checkpoint.json")).unwrap()).unwrap();
+    let steps = meta["state"]["env_steps"].as_u64().unwrap();
+    let line = stdout.lines().find(|l| l.contains("`checkpoints/3r5h10p/mlp-samarl`")).unwrap_or_else(|| panic!("{stdout}"));
+    let digits = steps.to_string();
+    let grouped: Vec<&str> = (0..digits.len()).rev().step_by(3).map(|end| &digits[end.saturating_sub(2)..=end]).collect();
+    let grouped = grouped.into_iter().rev().collect::<Vec<_>>().join(",");
+    assert!(line.contains(&format!("{grouped} env steps")), "{grouped}: {line}");
+    let axes = meta["policy"]["axes"].as_str().unwrap();
+    assert_eq!(line.contains(&format!("policy.axes = {axes} (configs/3r5h10p.toml: world)")), axes != "world", "{line}");
     let (shipped, missing): (Vec<_>, Vec<_>) = hsam_eval::paper::CONFIGS
         .iter()
         .flat_map(|c| hsam_policy::LearnedMethod::ALL.map(|m| root().join("checkpoints").join(c).join(m.name())))
