@@ -17,8 +17,8 @@ use hsam_train::CheckpointMeta;
 use serde::Serialize;
 
 use crate::files::{Experiment, load_policy, read_checkpoint_meta, write_atomic};
-use crate::settings::differences;
-use crate::train_cmd::{Init, LogRow, parse_init, read_log, settings};
+use crate::settings::{differences, settings};
+use crate::train_cmd::{Init, LogRow, parse_init, read_log};
 
 #[derive(Args)]
 pub struct LearnBenchArgs {

@@ -18,8 +18,7 @@ use hsam_train::LoadedPolicy;
 
 use crate::eval_cmd::{Player, Rows, Scenarios, pool, progress_bar, row_label};
 use crate::files::{self, Experiment, peak_rss_mib, write_atomic};
-use crate::settings::{differences, flat};
-use crate::train_cmd::settings;
+use crate::settings::{differences, flat, settings};
 
 #[derive(Args)]
 pub struct ReproduceArgs {
@@ -138,9 +137,13 @@ fn provenance(shipped: &[Shipped]) -> String {
     );
     for s in shipped {
         let (dir, how) = match &s.policy {
-            Some(p) if s.recipe.is_empty() => (format!("`{}`", s.dir.display()), format!("{}; the config's settings", budget(p))),
             Some(p) => {
-                (format!("`{}`", s.dir.display()), format!("{}; settings other than the config's: {}", budget(p), s.recipe.join(", ")))
+                let recipe = if s.recipe.is_empty() {
+                    "the config's settings".to_string()
+                } else {
+                    format!("settings other than the config's: {}", s.recipe.join(", "))
+                };
+                (format!("`{}`", s.dir.display()), format!("{}; {recipe}", budget(p)))
             }
             None => ("none shipped".to_string(), "–".to_string()),
         };

@@ -34,6 +34,23 @@ fn flatten(path: &str, value: &serde_json::Value, out: &mut BTreeMap<String, Str
     }
 }
 
+/// A run's settings as `section.key = value` pairs, in the experiment file's
+/// names (`policy.axes`, `train.anneal_lr`, `sim.reward.…`), without the two
+/// that do not change its curve: where it stops (`train.total_steps`) and
+/// how many threads computed it (`train.threads`).
+pub fn settings(
+    sim: &hsam_sim::SimConfig,
+    policy: &hsam_policy::PolicyConfig,
+    train: &hsam_train::TrainConfig,
+) -> Result<BTreeMap<String, String>> {
+    let mut out = flat("sim", sim)?;
+    out.append(&mut flat("policy", policy)?);
+    out.append(&mut flat("train", train)?);
+    out.remove("train.total_steps");
+    out.remove("train.threads");
+    Ok(out)
+}
+
 /// Every field where `have` and `want` differ, in field order, as
 /// `field = have (what: want)`; a field one side lacks reads "absent".
 pub fn differences(have: &BTreeMap<String, String>, want: &BTreeMap<String, String>, what: &str) -> Vec<String> {

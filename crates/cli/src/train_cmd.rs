@@ -14,7 +14,7 @@ use serde::Serialize;
 use tch::Device;
 
 use crate::files::{Experiment, RunLock, read_checkpoint, read_checkpoint_meta, write_atomic, write_checkpoint};
-use crate::settings::flat;
+use crate::settings::settings;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum DeviceArg {
@@ -507,23 +507,6 @@ pub fn plot(a: PlotArgs) -> Result<()> {
     write_atomic(&svg_path, hsam_render::plot::svg(&curves, &title, a.metric.label(), (900, 560))?.as_bytes())?;
     eprintln!("wrote {} and {}", a.out.display(), svg_path.display());
     Ok(())
-}
-
-/// A run's settings as `section.key = value` pairs, in the experiment file's
-/// names (`policy.axes`, `train.anneal_lr`, `sim.reward.…`), without the two
-/// that do not change its curve: where it stops (`train.total_steps`) and
-/// how many threads computed it (`train.threads`).
-pub fn settings(
-    sim: &hsam_sim::SimConfig,
-    policy: &hsam_policy::PolicyConfig,
-    train: &hsam_train::TrainConfig,
-) -> Result<BTreeMap<String, String>> {
-    let mut out = flat("sim", sim)?;
-    out.append(&mut flat("policy", policy)?);
-    out.append(&mut flat("train", train)?);
-    out.remove("train.total_steps");
-    out.remove("train.threads");
-    Ok(out)
 }
 
 /// Legend labels: each run's base label (method, config, warm start) plus
