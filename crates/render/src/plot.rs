@@ -1,6 +1,8 @@
 //! Learning curves: one line per method (the mean over its runs) with a band
 //! (min to max over runs) where every run has a point, each run that goes on
 //! past the others as its own thinner line; as PNG bytes and as an SVG string.
+//! The legend sits below the chart, long labels wrapped, so that it never
+//! covers a curve and no label is cut off.
 
 use plotters::prelude::*;
 
@@ -69,6 +71,7 @@ fn draw<DB: DrawingBackend>(
     curves: &[Curve],
     title: &str,
     y_label: &str,
+    legend: &[Vec<String>],
 ) -> Result<(), PlotError>
 where
     DB::ErrorType: 'static,
@@ -93,7 +96,10 @@ where
     let pad = ((y1 - y0) * 0.05).max(1e-3);
     let e = |err: &dyn std::fmt::Display| PlotError::Draw(err.to_string());
     root.fill(&WHITE).map_err(|x| e(&x))?;
-    let mut chart = ChartBuilder::on(&root)
+    let legend_lines: usize = legend.iter().map(Vec::len).sum();
+    let (_, height) = root.dim_in_pixel();
+    let (plot_area, legend_area) = root.split_vertically(height.saturating_sub(legend_height(legend_lines)));
+    let mut chart = ChartBuilder::on(&plot_area)
         .caption(title, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(40)
@@ -107,18 +113,79 @@ where
             let poly: Vec<(f64, f64)> = b.iter().map(|p| (p.0, p.3)).chain(b.iter().rev().map(|p| (p.0, p.2))).collect();
             chart.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.2).filled()))).map_err(|x| e(&x))?;
         }
-        chart
-            .draw_series(LineSeries::new(b.iter().map(|p| (p.0, p.1)), color.stroke_width(2)))
-            .map_err(|x| e(&x))?
-            .label(format!("{} ({} run{})", c.label, c.runs.len(), if c.runs.len() == 1 { "" } else { "s" }))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+        chart.draw_series(LineSeries::new(b.iter().map(|p| (p.0, p.1)), color.stroke_width(2))).map_err(|x| e(&x))?;
         for tail in &tails[k] {
             chart.draw_series(LineSeries::new(tail.iter().copied(), color.mix(0.8).stroke_width(1))).map_err(|x| e(&x))?;
         }
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|x| e(&x))?;
+    let font = ("sans-serif", LEGEND_FONT).into_font();
+    let mut row = 0;
+    for (k, lines) in legend.iter().enumerate() {
+        let color = COLORS[k % COLORS.len()];
+        let y = LEGEND_PAD + LEGEND_LINE * row + LEGEND_LINE / 2;
+        legend_area.draw(&PathElement::new(vec![(LEGEND_LEFT, y), (LEGEND_LEFT + 24, y)], color.stroke_width(3))).map_err(|x| e(&x))?;
+        for line in lines {
+            let top = LEGEND_PAD + LEGEND_LINE * row + (LEGEND_LINE - LEGEND_FONT) / 2;
+            legend_area.draw(&Text::new(line.clone(), (LEGEND_LEFT + 32, top), font.clone())).map_err(|x| e(&x))?;
+            row += 1;
+        }
+    }
     root.present().map_err(|x| e(&x))?;
     Ok(())
+}
+
+/// Legend geometry (pixels): font size, line height, padding above and below, left margin.
+const LEGEND_FONT: i32 = 13;
+const LEGEND_LINE: i32 = 18;
+const LEGEND_PAD: i32 = 6;
+const LEGEND_LEFT: i32 = 60;
+/// Average width of a legend character (DejaVu Sans at [`LEGEND_FONT`]), for wrapping.
+const LEGEND_CHAR: f64 = 7.2;
+
+fn legend_height(lines: usize) -> u32 {
+    u32::try_from(2 * LEGEND_PAD + LEGEND_LINE * i32::try_from(lines).unwrap_or(i32::MAX / 32)).unwrap_or(0)
+}
+
+/// Each curve's legend entry — its label and run count — as lines of at
+/// most `max_chars` characters, broken after ", " or before " (" where
+/// possible (a single longer piece stays whole).
+fn legend_entries(curves: &[Curve], max_chars: usize) -> Vec<Vec<String>> {
+    curves
+        .iter()
+        .map(|c| wrap(&format!("{} ({} run{})", c.label, c.runs.len(), if c.runs.len() == 1 { "" } else { "s" }), max_chars))
+        .collect()
+}
+
+fn wrap(text: &str, max_chars: usize) -> Vec<String> {
+    let mut breaks: Vec<usize> =
+        text.match_indices(", ").map(|(i, m)| i + m.len()).chain(text.match_indices(" (").map(|(i, _)| i + 1)).collect();
+    breaks.sort_unstable();
+    breaks.dedup();
+    let mut lines: Vec<String> = Vec::new();
+    let mut start = 0;
+    for end in breaks.into_iter().chain(std::iter::once(text.len())) {
+        let piece = &text[start..end];
+        start = end;
+        match lines.last_mut() {
+            Some(line) if line.chars().count() + piece.chars().count() <= max_chars => line.push_str(piece),
+            _ if piece.is_empty() => {}
+            _ => lines.push(piece.to_string()),
+        }
+    }
+    for line in &mut lines {
+        line.truncate(line.trim_end().len());
+    }
+    lines
+}
+
+/// The image size for a chart of `size` with the legend of `legend` below it.
+fn with_legend(size: (u32, u32), legend: &[Vec<String>]) -> (u32, u32) {
+    (size.0, size.1 + legend_height(legend.iter().map(Vec::len).sum()))
+}
+
+fn legend_for(curves: &[Curve], width: u32) -> Vec<Vec<String>> {
+    let room = (f64::from(width) - f64::from(LEGEND_LEFT) - 32.0 - 12.0) / LEGEND_CHAR;
+    legend_entries(curves, room.max(20.0) as usize)
 }
 
 /// An env-step count as a tick label: 0, 500, 50k, 1.5M.
@@ -168,14 +235,17 @@ where
     Ok(s)
 }
 
-/// The curves as a PNG image.
+/// The curves as a PNG image: the chart at `size`, its legend below it
+/// (the image is taller by the legend's lines).
 pub fn png(curves: &[Curve], title: &str, y_label: &str, size: (u32, u32)) -> Result<Vec<u8>, PlotError> {
-    png_of(size, |root| draw(root, curves, title, y_label))
+    let legend = legend_for(curves, size.0);
+    png_of(with_legend(size, &legend), |root| draw(root, curves, title, y_label, &legend))
 }
 
-/// The curves as an SVG document.
+/// The curves as an SVG document (sized as [`png`]).
 pub fn svg(curves: &[Curve], title: &str, y_label: &str, size: (u32, u32)) -> Result<String, PlotError> {
-    svg_of(size, |root| draw(root, curves, title, y_label))
+    let legend = legend_for(curves, size.0);
+    svg_of(with_legend(size, &legend), |root| draw(root, curves, title, y_label, &legend))
 }
 
 #[cfg(test)]
@@ -200,6 +270,31 @@ mod tests {
     fn step_ticks_read_as_counts() {
         let labels: Vec<String> = [0.0, 500.0, 50_000.0, 1_000_000.0, 1_500_000.0, 10_000_000.0].map(steps_label).to_vec();
         assert_eq!(labels, ["0", "500", "50k", "1M", "1.5M", "10M"]);
+    }
+
+    #[test]
+    fn long_legend_labels_wrap_at_commas_and_keep_every_character() {
+        let label = "MLP-SAMARL on c, warm start: greedy-orca (a.b = team, train.shield.human_responsibility = 1.0, train.shield.safety_space = 0.05)";
+        let lines = wrap(label, 50);
+        assert!(lines.len() >= 3, "{lines:?}");
+        assert!(lines.iter().all(|l| l.chars().count() <= 50), "{lines:?}");
+        assert_eq!(lines.concat().replace(' ', ""), label.replace(' ', ""), "nothing lost or reordered");
+        assert_eq!(lines[1], "(a.b = team,", "a break before the parenthesis, after each comma");
+        assert_eq!(wrap("short (1 run)", 50), vec!["short (1 run)".to_string()]);
+        let one_piece = "x".repeat(80);
+        assert_eq!(wrap(&one_piece, 50), vec![one_piece.clone()], "a piece longer than a line stays whole");
+    }
+
+    #[test]
+    fn the_image_grows_by_the_legend_lines() {
+        let c = |label: &str| Curve { label: label.into(), runs: vec![vec![(0.0, 1.0), (10.0, 3.0)]] };
+        let curves = [c("a"), c(&"b, ".repeat(60))];
+        let legend = legend_for(&curves, 900);
+        assert_eq!(legend[0], vec!["a (1 run)".to_string()]);
+        assert!(legend[1].len() >= 2);
+        let lines: usize = legend.iter().map(Vec::len).sum();
+        assert_eq!(with_legend((900, 560), &legend), (900, 560 + legend_height(lines)));
+        assert!(svg(&curves, "t", "y", (900, 560)).unwrap().contains(&format!("height=\"{}\"", 560 + legend_height(lines))));
     }
 
     #[test]
