@@ -96,9 +96,8 @@ where
     let pad = ((y1 - y0) * 0.05).max(1e-3);
     let e = |err: &dyn std::fmt::Display| PlotError::Draw(err.to_string());
     root.fill(&WHITE).map_err(|x| e(&x))?;
-    let legend_lines: usize = legend.iter().map(Vec::len).sum();
     let (_, height) = root.dim_in_pixel();
-    let (plot_area, legend_area) = root.split_vertically(height.saturating_sub(legend_height(legend_lines)));
+    let (plot_area, legend_area) = root.split_vertically(height.saturating_sub(legend_height(legend)));
     let mut chart = ChartBuilder::on(&plot_area)
         .caption(title, ("sans-serif", 20))
         .margin(12)
@@ -126,7 +125,7 @@ where
         legend_area.draw(&PathElement::new(vec![(LEGEND_LEFT, y), (LEGEND_LEFT + 24, y)], color.stroke_width(3))).map_err(|x| e(&x))?;
         for line in lines {
             let top = LEGEND_PAD + LEGEND_LINE * row + (LEGEND_LINE - LEGEND_FONT) / 2;
-            legend_area.draw(&Text::new(line.clone(), (LEGEND_LEFT + 32, top), font.clone())).map_err(|x| e(&x))?;
+            legend_area.draw(&Text::new(line.clone(), (LEGEND_LEFT + LEGEND_TEXT, top), font.clone())).map_err(|x| e(&x))?;
             row += 1;
         }
     }
@@ -134,15 +133,19 @@ where
     Ok(())
 }
 
-/// Legend geometry (pixels): font size, line height, padding above and below, left margin.
+/// Legend geometry (pixels): font size, line height, padding above and below, left margin
+/// (where the colour swatch starts), the text's offset from it.
 const LEGEND_FONT: i32 = 13;
 const LEGEND_LINE: i32 = 18;
 const LEGEND_PAD: i32 = 6;
 const LEGEND_LEFT: i32 = 60;
+const LEGEND_TEXT: i32 = 32;
 /// Average width of a legend character (DejaVu Sans at [`LEGEND_FONT`]), for wrapping.
 const LEGEND_CHAR: f64 = 7.2;
 
-fn legend_height(lines: usize) -> u32 {
+/// Pixels the legend takes below the chart: one line each, padding above and below.
+fn legend_height(legend: &[Vec<String>]) -> u32 {
+    let lines: usize = legend.iter().map(Vec::len).sum();
     u32::try_from(2 * LEGEND_PAD + LEGEND_LINE * i32::try_from(lines).unwrap_or(i32::MAX / 32)).unwrap_or(0)
 }
 
@@ -180,11 +183,11 @@ fn wrap(text: &str, max_chars: usize) -> Vec<String> {
 
 /// The image size for a chart of `size` with the legend of `legend` below it.
 fn with_legend(size: (u32, u32), legend: &[Vec<String>]) -> (u32, u32) {
-    (size.0, size.1 + legend_height(legend.iter().map(Vec::len).sum()))
+    (size.0, size.1 + legend_height(legend))
 }
 
 fn legend_for(curves: &[Curve], width: u32) -> Vec<Vec<String>> {
-    let room = (f64::from(width) - f64::from(LEGEND_LEFT) - 32.0 - 12.0) / LEGEND_CHAR;
+    let room = (f64::from(width) - f64::from(LEGEND_LEFT + LEGEND_TEXT) - 12.0) / LEGEND_CHAR;
     legend_entries(curves, room.max(20.0) as usize)
 }
 
@@ -293,8 +296,10 @@ mod tests {
         assert_eq!(legend[0], vec!["a (1 run)".to_string()]);
         assert!(legend[1].len() >= 2);
         let lines: usize = legend.iter().map(Vec::len).sum();
-        assert_eq!(with_legend((900, 560), &legend), (900, 560 + legend_height(lines)));
-        assert!(svg(&curves, "t", "y", (900, 560)).unwrap().contains(&format!("height=\"{}\"", 560 + legend_height(lines))));
+        let grown = 560 + 2 * 6 + 18 * u32::try_from(lines).unwrap();
+        assert_eq!(legend_height(&legend), grown - 560);
+        assert_eq!(with_legend((900, 560), &legend), (900, grown));
+        assert!(svg(&curves, "t", "y", (900, 560)).unwrap().contains(&format!("height=\"{grown}\"")));
     }
 
     #[test]
