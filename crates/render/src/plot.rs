@@ -23,7 +23,8 @@ pub enum PlotError {
     Png(#[from] png::EncodingError),
 }
 
-pub(crate) const COLORS: [RGBColor; 8] = [
+/// One colour per curve; a figure with more curves than colours repeats them.
+pub(crate) const COLORS: [RGBColor; 12] = [
     RGBColor(40, 112, 200),
     RGBColor(210, 60, 50),
     RGBColor(60, 160, 80),
@@ -32,6 +33,10 @@ pub(crate) const COLORS: [RGBColor; 8] = [
     RGBColor(27, 158, 158),
     RGBColor(120, 120, 120),
     RGBColor(150, 90, 40),
+    RGBColor(225, 110, 175),
+    RGBColor(20, 40, 110),
+    RGBColor(150, 150, 20),
+    RGBColor(20, 20, 20),
 ];
 
 /// (x, mean, min, max) at each index shared by all runs of a curve.
@@ -254,6 +259,13 @@ pub fn svg(curves: &[Curve], title: &str, y_label: &str, size: (u32, u32)) -> Re
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_colour_is_distinct() {
+        for (i, a) in COLORS.iter().enumerate() {
+            assert!(COLORS[..i].iter().all(|b| (a.0, a.1, a.2) != (b.0, b.1, b.2)), "colour {i} repeats an earlier one");
+        }
+    }
 
     #[test]
     fn band_is_mean_min_max_over_runs() {
