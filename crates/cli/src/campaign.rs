@@ -203,11 +203,36 @@ pub fn train_args(run: &Run, state: State) -> Option<Vec<String>> {
     Some(args)
 }
 
-fn describe(state: State, budget: u64) -> String {
-    match state {
-        State::Fresh => "not started".to_string(),
-        State::Partial(s) => format!("{s} / {budget} env steps"),
-        State::Done(s) => format!("done ({s} env steps)"),
+/// Iterations of a run's log that its recent speed is taken over.
+const RECENT_ITERATIONS: usize = 10;
+
+/// Env steps per second of training over the last [`RECENT_ITERATIONS`]
+/// rows of `dir`'s train_log.csv (their steps over the sum of their times;
+/// validation and checkpoint writing are not in the logged times); `None`
+/// without a log or with under two rows.
+fn recent_speed(dir: &Path) -> Result<Option<f64>> {
+    let rows = crate::train_cmd::read_log(&dir.join("train_log.csv"), u64::MAX)?;
+    let recent = &rows[rows.len().saturating_sub(RECENT_ITERATIONS + 1)..];
+    let (mut steps, mut seconds) = (0.0, 0.0);
+    for w in recent.windows(2) {
+        let n = w[1].env_steps.saturating_sub(w[0].env_steps) as f64;
+        if w[1].sps > 0.0 {
+            steps += n;
+            seconds += n / w[1].sps;
+        }
+    }
+    Ok((seconds > 0.0).then(|| steps / seconds))
+}
+
+fn describe(state: State, budget: u64, speed: Option<f64>) -> String {
+    match (state, speed) {
+        (State::Fresh, _) => "not started".to_string(),
+        (State::Partial(s), Some(v)) => {
+            let hours = budget.saturating_sub(s) as f64 / v / 3600.0;
+            format!("{s} / {budget} env steps ({v:.0} env-steps/s lately: ≈ {hours:.1} h left)")
+        }
+        (State::Partial(s), None) => format!("{s} / {budget} env steps"),
+        (State::Done(s), _) => format!("done ({s} env steps)"),
     }
 }
 
@@ -258,15 +283,31 @@ fn to_start(plan: &Plan, busy: &[String], running: usize) -> Result<Vec<(Run, Ve
 
 pub fn campaign(a: CampaignArgs) -> Result<()> {
     let mut plan = Plan::load(&a.plan)?;
+    let (mut hours, mut unknown) = (0.0, 0);
     for run in &plan.runs {
         let st = state(run)?;
+        let speed = match st {
+            State::Partial(_) => recent_speed(&run.dir)?,
+            State::Fresh | State::Done(_) => None,
+        };
+        match (st, speed) {
+            (State::Partial(s), Some(v)) => hours += run.steps.saturating_sub(s) as f64 / v / 3600.0,
+            (State::Done(_), _) => {}
+            _ => unknown += 1,
+        }
         let action = match (train_args(run, st), lock_holder(&run.dir)) {
             (None, _) => "nothing".to_string(),
             (Some(_), Some(pid)) => format!("none: being trained by another process (pid {pid})"),
             (Some(args), None) => format!("hsam {}", args.join(" ")),
         };
-        println!("{:<44} {:<28} {action}", run.name, describe(st, run.steps));
+        println!("{:<44} {:<28} {action}", run.name, describe(st, run.steps, speed));
     }
+    println!(
+        "left: ≈ {hours:.1} h of training in the started runs at their recent speeds (≈ {:.1} h with {} side by side){}",
+        hours / plan.jobs as f64,
+        plan.jobs,
+        if unknown > 0 { format!(", and {unknown} run(s) without a speed yet") } else { String::new() }
+    );
     if a.dry_run {
         return Ok(());
     }
@@ -393,6 +434,34 @@ mod tests {
         assert_eq!(kept, "train --resume /x/runs/a --snapshots --steps 1000 --threads 1 --quiet");
         let dir = tempfile::tempdir().unwrap();
         assert_eq!(state(&Run { dir: dir.path().join("none"), ..run }).unwrap(), State::Fresh);
+    }
+
+    #[test]
+    fn the_time_left_comes_from_the_last_iterations_speed() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(recent_speed(dir.path()).unwrap(), None);
+        let log = dir.path().join("train_log.csv");
+        let mut w = csv::Writer::from_path(&log).unwrap();
+        // 30 iterations of 1,000 steps: the first 20 at 10 env-steps/s, the last 10 alternating 20 and 40.
+        for i in 1..=30u64 {
+            let mut row = crate::train_cmd::LogRow::of(&hsam_train::IterationStats::default());
+            (row.iteration, row.env_steps) = (i, 1000 * i);
+            row.sps = if i <= 20 {
+                10.0
+            } else if i % 2 == 0 {
+                20.0
+            } else {
+                40.0
+            };
+            w.serialize(row).unwrap();
+        }
+        w.flush().unwrap();
+        // 10,000 steps in 5 × 50 s + 5 × 25 s = 375 s.
+        let v = recent_speed(dir.path()).unwrap().unwrap();
+        assert!((v - 10_000.0 / 375.0).abs() < 1e-9, "{v}");
+        assert_eq!(describe(State::Partial(30_000), 126_000, Some(v)), "30000 / 126000 env steps (27 env-steps/s lately: ≈ 1.0 h left)");
+        assert_eq!(describe(State::Partial(30_000), 126_000, None), "30000 / 126000 env steps");
+        assert_eq!(describe(State::Done(126_000), 126_000, Some(v)), "done (126000 env steps)");
     }
 
     #[test]
