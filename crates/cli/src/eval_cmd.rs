@@ -49,6 +49,12 @@ pub struct EvalArgs {
     /// `[baselines.orca]`. Repeatable.
     #[arg(long, value_enum)]
     local: Vec<LocalArg>,
+    /// Export the checkpoint whose row (as trained) has the highest AS + SS
+    /// to DIR, as `hsam export` writes it: the rule by which the shipped
+    /// policies are chosen. Only with `--split validation`, two or more
+    /// checkpoints and one config.
+    #[arg(long, value_name = "DIR")]
+    best_to: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -209,7 +215,34 @@ pub fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     rayon::ThreadPoolBuilder::new().num_threads(threads.unwrap_or(0)).build().context("cannot start worker threads")
 }
 
+/// The index of the checkpoint whose as-trained row (key `keys[i]`) has
+/// the highest AS + SS mean; the first of equal ones.
+fn best(summaries: &[Summary], keys: &[String]) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for (i, key) in keys.iter().enumerate() {
+        if let Some(s) = summaries.iter().find(|s| &s.method == key) {
+            let v = s.allocation_score.mean + s.social_score.mean;
+            if best.is_none_or(|(_, b)| v > b) {
+                best = Some((i, v));
+            }
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
 pub fn eval(a: EvalArgs) -> Result<()> {
+    let split = Split::from(a.split);
+    if let Some(to) = &a.best_to {
+        if split != Split::Validation {
+            anyhow::bail!(
+                "--best-to {}: a checkpoint is chosen on validation scenarios only; add --split validation (never choose on the test split)",
+                to.display()
+            );
+        }
+        if a.checkpoints.len() < 2 {
+            anyhow::bail!("--best-to {}: expected at least two --checkpoint to choose from, got {}", to.display(), a.checkpoints.len());
+        }
+    }
     let mut policies = a.checkpoints.iter().map(|dir| files::load_policy(dir)).collect::<Result<Vec<_>>>()?;
     let exps = if a.configs.is_empty() && !policies.is_empty() {
         let mut v: Vec<Experiment> = Vec::new();
@@ -222,6 +255,12 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     } else {
         Experiment::load_all(&a.configs)?
     };
+    if let (Some(to), n @ 2..) = (&a.best_to, exps.len()) {
+        anyhow::bail!(
+            "--best-to {}: compares checkpoints on one config, got {n} (checkpoints of one config, or one --config)",
+            to.display()
+        );
+    }
     let methods = if a.methods.is_empty() && policies.is_empty() { Method::ALL.to_vec() } else { dedup(a.methods) };
     // Row keys of the learned methods: the method name (+shield when trained
     // with one), or name@dir when repeated.
@@ -235,7 +274,6 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         .map(|(name, dir)| if names.iter().filter(|n| *n == name).count() > 1 { format!("{name}@{}", dir.display()) } else { name.clone() })
         .collect();
     let pool = pool(a.scenarios.threads)?;
-    let split = Split::from(a.split);
     let seeds = scenario_seeds(split, a.scenarios.seed, a.scenarios.episodes);
     let variants = |p: &hsam_train::LoadedPolicy| {
         let mut v = vec![Variant::AsTrained];
@@ -299,6 +337,17 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     for line in &ablation_lines {
         md.push_str(&format!("\n{line}\n"));
     }
+    if let Some(to) = &a.best_to {
+        let i = best(summaries, &learned_keys).context("--best-to: no checkpoint row was played")?;
+        crate::train_cmd::export_policy(&a.checkpoints[i], to)?;
+        md.push_str(&format!(
+            "\nHighest AS + SS of the {} checkpoints: {} (row `{}`), exported to {} (`--best-to`).\n",
+            a.checkpoints.len(),
+            a.checkpoints[i].display(),
+            learned_keys[i],
+            to.display()
+        ));
+    }
     println!("{md}");
     if let Some(dir) = &a.out {
         let names = rows.write(dir, "hsam eval", &md)?;
@@ -318,4 +367,50 @@ fn dedup(mut v: Vec<Method>) -> Vec<Method> {
         new
     });
     v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hsam_eval::{CollisionKinds, Outcome};
+
+    fn row(key: &str, scores: &[(f64, f64)]) -> Summary {
+        let eps: Vec<EpisodeMetrics> = scores
+            .iter()
+            .enumerate()
+            .map(|(i, &(allocation_score, social_score))| EpisodeMetrics {
+                seed: i as u64,
+                outcome: Outcome::Success,
+                allocation_score,
+                social_score,
+                time_efficiency: 1.0,
+                discomfort_frequency: 0.0,
+                discomfort_severity: 0.0,
+                collisions: 0,
+                collisions_by_kind: CollisionKinds::default(),
+                time: 1.0,
+                path_length: 1.0,
+                min_human_distance: None,
+                team_return: 0.0,
+            })
+            .collect();
+        Summary::of(key, "c", &eps)
+    }
+
+    #[test]
+    fn the_best_checkpoint_has_the_highest_mean_allocation_plus_social_score() {
+        let keys: Vec<String> = ["a", "b", "c"].map(String::from).to_vec();
+        // b: 90 + 60 = 150 on average; a: 149 (higher AS); c: 150 too, but after b.
+        // A variant row of c ("c (no G*)") and a classical row are not candidates.
+        let rows = vec![
+            row("greedy-orca", &[(100.0, 100.0)]),
+            row("a", &[(99.0, 50.0), (99.0, 50.0)]),
+            row("b", &[(80.0, 70.0), (100.0, 50.0)]),
+            row("c", &[(90.0, 60.0), (90.0, 60.0)]),
+            row("c (no G*)", &[(100.0, 100.0)]),
+        ];
+        assert_eq!(best(&rows, &keys), Some(1));
+        assert_eq!(best(&rows[..2], &keys), Some(0));
+        assert_eq!(best(&rows[..1], &keys), None);
+    }
 }

@@ -447,18 +447,17 @@ fn policy_only(mut meta: CheckpointMeta, tensors: Vec<(String, tch::Tensor)>) ->
 /// few kB of JSON). `eval`, `render` and `reproduce` load it like a run;
 /// `train --resume` refuses it.
 pub fn export(a: ExportArgs) -> Result<()> {
-    let (meta, tensors) = read_checkpoint(&a.checkpoint)?;
-    hsam_train::LoadedPolicy::new(meta.clone(), &tensors, tch::Device::Cpu)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", a.checkpoint.display()))?;
+    export_policy(&a.checkpoint, &a.out)
+}
+
+/// [`policy_only`] of the checkpoint in `from`, written to `to` (checked to
+/// load as a policy first).
+pub fn export_policy(from: &Path, to: &Path) -> Result<()> {
+    let (meta, tensors) = read_checkpoint(from)?;
+    hsam_train::LoadedPolicy::new(meta.clone(), &tensors, tch::Device::Cpu).map_err(|e| anyhow::anyhow!("{}: {e}", from.display()))?;
     let (meta, weights) = policy_only(meta, tensors);
-    write_checkpoint(&a.out, &meta, &weights)?;
-    eprintln!(
-        "{}: {} weight tensors and the configs of {} -> {}",
-        meta.state.method.name(),
-        weights.len(),
-        a.checkpoint.display(),
-        a.out.display()
-    );
+    write_checkpoint(to, &meta, &weights)?;
+    eprintln!("{}: {} weight tensors and the configs of {} -> {}", meta.state.method.name(), weights.len(), from.display(), to.display());
     Ok(())
 }
 

@@ -270,6 +270,26 @@ fn smoke_train_resume_eval_render_plot() {
     );
     let o3 = hsam(&["eval", "--quiet", "--checkpoint", snapshot.to_str().unwrap(), "--method", "greedy-orca", "--episodes", "2"]);
     assert_eq!(text(&o3).0, stdout.replace(r, snapshot.to_str().unwrap()), "{}", text(&o3).1);
+    // The best on validation of two checkpoints (equal weights here: the first), exported; never on test.
+    let best = dir.path().join("best");
+    let (sn, b) = (snapshot.to_str().unwrap(), best.to_str().unwrap());
+    let o = hsam(&["eval", "--quiet", "--checkpoint", r, "--checkpoint", sn, "--split", "validation", "--episodes", "2", "--best-to", b]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(stdout.contains(&format!("Highest AS + SS of the 2 checkpoints: {r} ")), "{stdout}");
+    assert_eq!(std::fs::read(best.join("checkpoint.safetensors")).unwrap(), std::fs::read(shipped.join("checkpoint.safetensors")).unwrap());
+    for (args, needle) in [
+        (vec!["--checkpoint", r, "--checkpoint", sn], "add --split validation"),
+        (vec!["--checkpoint", r, "--split", "validation"], "at least two --checkpoint"),
+        (
+            vec!["--checkpoint", r, "--checkpoint", sn, "--split", "validation", "--config", c, "--config", "configs/3r5h10p.toml"],
+            "on one config",
+        ),
+    ] {
+        let o = hsam(&[&["eval", "--quiet", "--episodes", "1", "--best-to", b][..], &args[..]].concat());
+        let err = text(&o).1;
+        assert!(!o.status.success() && err.contains("--best-to") && err.contains(needle), "{needle}: {err}");
+    }
     let o = hsam(&["train", "--quiet", "--resume", shipped.to_str().unwrap(), "--steps", "200"]);
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("not resumed") && !shipped.join("train.lock").exists(), "{err}");
