@@ -224,15 +224,20 @@ fn recent_speed(dir: &Path) -> Result<Option<f64>> {
     Ok((seconds > 0.0).then(|| steps / seconds))
 }
 
-fn describe(state: State, budget: u64, speed: Option<f64>) -> String {
+/// Hours of training a partial run has left at `speed` (env steps/s).
+fn hours_left(state: State, budget: u64, speed: Option<f64>) -> Option<f64> {
     match (state, speed) {
-        (State::Fresh, _) => "not started".to_string(),
-        (State::Partial(s), Some(v)) => {
-            let hours = budget.saturating_sub(s) as f64 / v / 3600.0;
-            format!("{s} / {budget} env steps ({v:.0} env-steps/s lately: ≈ {hours:.1} h left)")
-        }
-        (State::Partial(s), None) => format!("{s} / {budget} env steps"),
-        (State::Done(s), _) => format!("done ({s} env steps)"),
+        (State::Partial(s), Some(v)) => Some(budget.saturating_sub(s) as f64 / v / 3600.0),
+        _ => None,
+    }
+}
+
+fn describe(state: State, budget: u64, speed: Option<f64>) -> String {
+    match (state, speed, hours_left(state, budget, speed)) {
+        (State::Fresh, ..) => "not started".to_string(),
+        (State::Partial(s), Some(v), Some(hours)) => format!("{s} / {budget} env steps ({v:.0} env-steps/s lately: ≈ {hours:.1} h left)"),
+        (State::Partial(s), ..) => format!("{s} / {budget} env steps"),
+        (State::Done(s), ..) => format!("done ({s} env steps)"),
     }
 }
 
@@ -290,9 +295,9 @@ pub fn campaign(a: CampaignArgs) -> Result<()> {
             State::Partial(_) => recent_speed(&run.dir)?,
             State::Fresh | State::Done(_) => None,
         };
-        match (st, speed) {
-            (State::Partial(s), Some(v)) => hours += run.steps.saturating_sub(s) as f64 / v / 3600.0,
-            (State::Done(_), _) => {}
+        match (st, hours_left(st, run.steps, speed)) {
+            (_, Some(h)) => hours += h,
+            (State::Done(_), None) => {}
             _ => unknown += 1,
         }
         let action = match (train_args(run, st), lock_holder(&run.dir)) {
