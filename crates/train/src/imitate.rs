@@ -347,7 +347,7 @@ impl Trainer {
                 }
                 opt.zero_grad();
                 loss.backward();
-                opt.step(self.train.max_grad_norm);
+                opt.step(self.train.max_grad_norm)?;
             }
         }
         let a = self.imitation_agreement(&test)?;

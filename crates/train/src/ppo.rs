@@ -136,7 +136,7 @@ mod sign_tests {
             let (loss, _, _) = policy_loss(&new_lp, &old_lp, &adv, 0.2);
             opt.zero_grad();
             loss.backward();
-            opt.step(10.0);
+            opt.step(10.0).unwrap();
         }
         let m: Vec<f32> = mean.view([-1]).try_into().unwrap();
         assert!(m[0] > 0.5 && m[1].abs() < 0.3, "{m:?}");

@@ -122,7 +122,7 @@ impl Trainer {
                 self.opt.zero_grad();
                 loss.backward();
                 laps.lap("backward");
-                self.opt.step(self.train.max_grad_norm);
+                self.opt.step(self.train.max_grad_norm)?;
                 laps.lap("optimizer");
                 local_stats.add(&ls);
                 updates += 1;
