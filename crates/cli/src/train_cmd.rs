@@ -480,16 +480,17 @@ pub fn plot(a: PlotArgs) -> Result<()> {
         if rows.is_empty() {
             bail!("{}: no training log rows", dir.join("train_log.csv").display());
         }
-        let (base, settings) = match read_checkpoint_meta(dir) {
+        let key = match read_checkpoint_meta(dir) {
             Ok(meta) => {
                 let meta = meta.upgraded().map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
                 let init = meta.state.imitation.as_ref().map_or(String::new(), |r| format!(", warm start: {}", r.demonstrator));
-                (format!("{} on {}{init}", meta.state.method.label(), meta.sim.name), settings(&meta.sim, &meta.policy, &meta.train)?)
+                let group = format!("{} on {}", meta.state.method.label(), meta.sim.name);
+                RunKey { base: format!("{group}{init}"), group, settings: settings(&meta.sim, &meta.policy, &meta.train)? }
             }
-            Err(_) => (dir.display().to_string(), BTreeMap::new()),
+            Err(_) => RunKey { base: dir.display().to_string(), group: dir.display().to_string(), settings: BTreeMap::new() },
         };
         let run: Vec<(f64, f64)> = rows.iter().filter_map(|r| a.metric.pick(r).map(|v| (r.env_steps as f64, v))).collect();
-        keys.push((base, settings));
+        keys.push(key);
         runs.push(run);
     }
     let mut curves: Vec<hsam_render::plot::Curve> = Vec::new();
@@ -508,20 +509,38 @@ pub fn plot(a: PlotArgs) -> Result<()> {
     Ok(())
 }
 
+/// What a run's legend label is made of: `base` = method, config and warm
+/// start; `group` = method and config; the run's settings.
+struct RunKey {
+    base: String,
+    group: String,
+    settings: BTreeMap<String, String>,
+}
+
+/// The settings of a warm start (`[train.imitation]`): they mean something
+/// only beside runs with the same warm start.
+const WARM_START_SETTINGS: &str = "train.imitation.";
+
 /// Legend labels: each run's base label (method, config, warm start) plus
-/// every setting that is not the same for all runs of that base label, so
-/// that runs form one band exactly when they differ in nothing but the seed
-/// (e.g. world- and target-axes runs of one method and config are two curves).
-fn curve_labels(runs: &[(String, BTreeMap<String, String>)]) -> Vec<String> {
+/// every setting that is not the same for all runs of that method and config
+/// (the warm start's own settings: for all runs of that base label), so that
+/// runs form one band exactly when they differ in nothing but the seed (e.g.
+/// world- and target-axes runs of one method and config are two curves), and
+/// a run is told apart from its method's other runs by what differs even
+/// where its warm start already separates it.
+fn curve_labels(runs: &[RunKey]) -> Vec<String> {
     runs.iter()
-        .map(|(base, settings)| {
-            let group: Vec<&BTreeMap<String, String>> = runs.iter().filter(|(b, _)| b == base).map(|(_, s)| s).collect();
-            let differing: Vec<String> = settings
+        .map(|run| {
+            let beside = |other: &&RunKey, k: &str| {
+                if k.starts_with(WARM_START_SETTINGS) { other.base == run.base } else { other.group == run.group }
+            };
+            let differing: Vec<String> = run
+                .settings
                 .iter()
-                .filter(|(k, v)| group.iter().any(|other| other.get(*k) != Some(*v)))
+                .filter(|(k, v)| runs.iter().filter(|other| beside(other, k)).any(|other| other.settings.get(*k) != Some(*v)))
                 .map(|(k, v)| format!("{k} = {v}"))
                 .collect();
-            if differing.is_empty() { base.clone() } else { format!("{base} ({})", differing.join(", ")) }
+            if differing.is_empty() { run.base.clone() } else { format!("{} ({})", run.base, differing.join(", ")) }
         })
         .collect()
 }
@@ -530,8 +549,9 @@ fn curve_labels(runs: &[(String, BTreeMap<String, String>)]) -> Vec<String> {
 mod tests {
     use super::*;
 
-    fn run(base: &str, pairs: &[(&str, &str)]) -> (String, BTreeMap<String, String>) {
-        (base.to_string(), pairs.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect())
+    fn run(base: &str, pairs: &[(&str, &str)]) -> RunKey {
+        let group = base.split(", warm start").next().unwrap_or(base).to_string();
+        RunKey { base: base.to_string(), group, settings: pairs.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect() }
     }
 
     #[test]
@@ -557,5 +577,28 @@ mod tests {
         let labels = curve_labels(&runs);
         assert_ne!(labels[0], labels[1]);
         assert_eq!(labels[1], "m on c (b = 2)");
+    }
+
+    #[test]
+    fn a_warm_started_run_and_a_scratch_run_both_name_what_else_differs() {
+        let runs = [
+            run("RTA-SAMARL on 3r5h10p, warm start: rta-orca", &[("policy.axes", "world"), ("train.imitation.episodes", "30")]),
+            run("RTA-SAMARL on 3r5h10p", &[("policy.axes", "target"), ("train.imitation.episodes", "200")]),
+            run("MLP-SAMARL on 3r5h10p", &[("policy.axes", "world")]),
+            run("MLP-SAMARL on 3r5h10p, warm start: greedy-orca", &[("policy.axes", "world"), ("train.imitation.episodes", "30")]),
+            run("MLP-SAMARL on 3r5h10p, warm start: greedy-orca", &[("policy.axes", "world"), ("train.imitation.episodes", "60")]),
+        ];
+        let labels = curve_labels(&runs);
+        assert_eq!(labels[0], "RTA-SAMARL on 3r5h10p, warm start: rta-orca (policy.axes = world)");
+        assert_eq!(
+            labels[1], "RTA-SAMARL on 3r5h10p (policy.axes = target)",
+            "the scratch run names its axes though its base label is its own"
+        );
+        assert_eq!(labels[2], "MLP-SAMARL on 3r5h10p", "another method's settings do not count");
+        assert_eq!(
+            labels[3], "MLP-SAMARL on 3r5h10p, warm start: greedy-orca (train.imitation.episodes = 30)",
+            "beside the same warm start"
+        );
+        assert_eq!(labels[4], "MLP-SAMARL on 3r5h10p, warm start: greedy-orca (train.imitation.episodes = 60)");
     }
 }
