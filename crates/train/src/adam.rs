@@ -63,12 +63,7 @@ impl Adam {
                 self.m[i] += &g * (1.0 - self.beta1);
                 self.v[i] *= self.beta2;
                 self.v[i] += g.square() * (1.0 - self.beta2);
-                let mut denom = &self.v[i] / bc2;
-                let _ = denom.sqrt_();
-                denom += self.eps;
-                let mut update = &self.m[i] / bc1;
-                update /= &denom;
-                update *= self.lr;
+                let update = (&self.m[i] / bc1) / ((&self.v[i] / bc2).sqrt() + self.eps) * self.lr;
                 self.params[i].1 -= update;
             }
             Ok(norm)
