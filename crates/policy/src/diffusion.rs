@@ -12,10 +12,16 @@
 //! scale would drift with the MLP's weights (measured: φ(G*) ≈ 10 at
 //! initialisation). The learned σ and η parameterise the diffusion map N.
 //!
-//! iterated from G(0) = E until ‖G(k+1) − G(k)‖ / ‖G(k+1)‖ ≤ ε for every
-//! sample, or K_max iterations, with gradients through the unrolled loop
-//! (`gradient = "unrolled"`, the default) or through the last iteration only
-//! (`"one-step"`: Jacobian-free backprop of the fixed point).
+//! iterated from G(0) = E until ‖G(k+1) − G(k)‖ / ‖G(k+1)‖ ≤ ε, or K_max
+//! iterations, with gradients through the unrolled loop (`gradient =
+//! "unrolled"`, the default) or through the last iteration only (`"one-step"`:
+//! Jacobian-free backprop of the fixed point).
+//!
+//! Convergence is per sample: a sample whose change is ≤ ε keeps that
+//! iterate while the rest of the batch goes on, so its G* is the one it would
+//! get alone, whichever other samples share its batch (an episode's actions do
+//! not depend on the episodes evaluated beside it, nor on the packing group a
+//! row lands in; tested).
 //!
 //! Positivity: x^p and x^{1/p} need non-negative inputs. X⁺ = softplus(X_ST),
 //! and both MLPs end in a softplus, so every quantity raised to a power is
@@ -139,18 +145,25 @@ impl Diffusion {
         let step = |mu: &Tensor| if one_step { tch::no_grad(|| self.iterate(&ops, mu, &e)) } else { self.iterate(&ops, mu, &e) };
         let (mut g, mut mu) = (e.shallow_clone(), mu_x / phi);
         let mut prev_mu = mu.shallow_clone();
+        let mut done = Tensor::zeros([x_st.size()[0]], (Kind::Bool, x_st.device()));
         let mut iterations = 0;
         let mut last_change = f64::INFINITY;
         while iterations < self.cfg.k_max {
             let (next, next_mu) = step(&mu);
             iterations += 1;
-            last_change = tch::no_grad(|| {
+            let (change, newly_done) = tch::no_grad(|| {
                 let num = (&next - &g).square().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float).sqrt();
                 let den = next.square().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float).sqrt().clamp_min(EPS);
-                (num / den).max().double_value(&[])
+                let change = (num / den).masked_fill(&done, 0.0);
+                let newly_done = change.le(self.cfg.epsilon).logical_or(&done);
+                (change, newly_done)
             });
-            g = next;
-            prev_mu = std::mem::replace(&mut mu, next_mu);
+            let keep = done.view([-1, 1, 1]);
+            prev_mu = prev_mu.where_self(&keep, &mu);
+            g = g.where_self(&keep, &next);
+            mu = mu.where_self(&keep, &next_mu);
+            done = newly_done;
+            last_change = change.max().double_value(&[]);
             if last_change <= self.cfg.epsilon {
                 break;
             }
@@ -246,6 +259,42 @@ mod tests {
         // Invalid vertices stay zero.
         let inv = valid.logical_not().unsqueeze(-1).to_kind(Kind::Float);
         assert_eq!((&out.g * inv).abs().sum(Kind::Float).double_value(&[]), 0.0);
+    }
+
+    /// Convergence is per sample: in a batch whose samples need different
+    /// numbers of iterations, each sample's G* is the one it gets alone. (A
+    /// sample iterated on to the batch's count moves by more than the
+    /// tolerance, so this would fail under a batch-wide stopping rule.)
+    #[test]
+    fn each_sample_converges_as_it_would_alone() {
+        let (_vs, mut m) = model(3);
+        // Between these samples' third changes (1.9e-4 … 2.8e-4): two stop at 3 iterations, four at 4.
+        m.cfg.epsilon = 2.2e-4;
+        let (pos, valid, x) = random_case(23, 6, 12, 16);
+        let hg = hypergraph::build(&pos, &valid, 3, 5.0);
+        let batch = m.forward(&hg, &x);
+        let sample = |t: &Tensor, i: i64| t.narrow(0, i, 1);
+        let graph = |i: i64| Hypergraph {
+            h: sample(&hg.h, i),
+            w: sample(&hg.w, i),
+            dv: sample(&hg.dv, i),
+            de: sample(&hg.de, i),
+            valid: sample(&hg.valid, i),
+        };
+        let alone: Vec<Diffused> = (0..6).map(|i| m.forward(&graph(i), &sample(&x, i))).collect();
+        let counts: Vec<i64> = alone.iter().map(|d| d.iterations).collect();
+        assert_eq!(Some(batch.iterations), counts.iter().copied().max());
+        let fastest = (0..6).min_by_key(|&i| counts[i as usize]).unwrap_or(0);
+        assert!(counts[fastest as usize] < batch.iterations, "the case needs samples that converge at different iterations: {counts:?}");
+        let diff = |a: &Tensor, b: &Tensor| ((a - b).norm() / b.norm()).double_value(&[]);
+        for (i, one) in alone.iter().enumerate() {
+            let d = diff(&sample(&batch.g, i as i64), &one.g);
+            assert!(d < 1e-7, "sample {i}: |batch - alone| / |alone| = {d}");
+        }
+        m.cfg.epsilon = 1e-30;
+        m.cfg.k_max = batch.iterations;
+        let d = diff(&m.forward(&graph(fastest), &sample(&x, fastest)).g, &alone[fastest as usize].g);
+        assert!(d > 1e-6, "iterating on should move the fastest sample: {d}");
     }
 
     #[test]

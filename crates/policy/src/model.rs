@@ -780,9 +780,8 @@ mod tests {
         let layout = ObsLayout::new(&cfg);
         let (all, _) = driven(&cfg, 6, 30, true);
         let rows: Vec<&Observation> = all.iter().collect();
-        // Every sample runs k_max diffusion iterations, so the groups stop where the whole batch does.
-        let mut policy = PolicyConfig::default();
-        policy.diffusion.epsilon = 1e-30;
+        // Default ε: each sample stops its diffusion where it would alone, so a group's stop does not matter.
+        let policy = PolicyConfig::default();
         let (_vs, m) = crate::init::seeded(0, || {
             let vs = VarStore::new(Device::Cpu);
             let m = ActorCritic::new(&vs.root(), LearnedMethod::HyperSamarl, &policy, &layout, InputScales::new(&cfg));
