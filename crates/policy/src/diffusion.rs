@@ -70,7 +70,8 @@ pub struct Diffused {
     pub g: Tensor,
     /// Iterations run.
     pub iterations: i64,
-    /// Relative change of the last iteration (max over the batch).
+    /// Relative change of the last iteration, max over the samples still iterating then
+    /// (≤ ε exactly when every sample converged).
     pub last_change: f64,
 }
 
