@@ -3,12 +3,13 @@
 //! entity, fused by cross-modal attention (spatial queries temporal and the
 //! reverse, MulT-style) into one vector per vertex, X_ST.
 //!
-//! POIs do not move. With `poi_tokens = "static"` (default) they are not
+//! POIs do not move. With `poi_tokens = "static"` (opt-in) they are not
 //! repeated over the history: every frame's spatial attention reads their
 //! keys and values (projected once per sample), they query it at the
 //! current frame only, and their temporal and cross-modal sequences have one
-//! frame. `"history"` runs them through every frame as the paper writes it;
-//! with a one-frame history the two are the same computation (tested).
+//! frame. `"history"` (the default) runs them through every frame as the
+//! paper writes it; with a one-frame history the two are the same
+//! computation (tested).
 //!
 //! Masking: keys of padded / out-of-range entities (and frames) get an
 //! additive −1e9, so they receive no attention weight; outputs of masked
