@@ -168,6 +168,11 @@ pub struct LogRow {
     pub sps: f64,
     pub rollout_s: f64,
     pub update_s: f64,
+    /// The diffusion's iterations per rollout step, mean and max (empty for MLP-SAMARL).
+    #[serde(default)]
+    pub diffusion_iterations: Option<f64>,
+    #[serde(default)]
+    pub diffusion_iterations_max: Option<u64>,
 }
 
 impl LogRow {
@@ -201,6 +206,8 @@ impl LogRow {
             sps: s.sps,
             rollout_s: s.rollout_s,
             update_s: s.update_s,
+            diffusion_iterations: s.diffusion_iterations.mean(),
+            diffusion_iterations_max: s.diffusion_iterations.mean().map(|_| s.diffusion_iterations.max),
         }
     }
 }

@@ -235,10 +235,17 @@ fn smoke_train_resume_eval_render_plot() {
         "clipfrac",
         "explained_variance",
         "sps",
+        "diffusion_iterations",
     ] {
         assert!(header.split(',').any(|h| h == col), "{col} missing from {header}");
     }
     assert_eq!(log.lines().count(), 3, "{log}");
+    // Hyper-SAMARL's diffusion ran 1..=K_max (10) iterations per rollout step.
+    let col = header.split(',').position(|h| h == "diffusion_iterations").unwrap();
+    for row in log.lines().skip(1) {
+        let k: f64 = row.split(',').nth(col).unwrap().parse().unwrap();
+        assert!((1.0..=10.0).contains(&k), "{row}");
+    }
     assert!(run.join("checkpoint.safetensors").exists() && run.join("checkpoint.json").exists());
 
     let o = hsam(&["train", "--quiet", "--resume", r, "--steps", "96", "--snapshots"]);

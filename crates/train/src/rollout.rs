@@ -15,7 +15,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::controller::{legal_logits, normal, sample_categorical};
 use crate::gae::End;
-use crate::trainer::{TrainError, Trainer, bootstraps, episode_end};
+use crate::trainer::{DiffusionIterations, TrainError, Trainer, bootstraps, episode_end};
 use hsam_policy::model::MASKED_LOGIT;
 
 /// One robot-step.
@@ -178,18 +178,21 @@ impl Trainer {
     }
 
     /// Steps every env `num_steps` times with the current policy, storing
-    /// transitions in the slots; returns how many episodes ended.
-    pub(crate) fn rollout(&mut self) -> Result<u64, TrainError> {
+    /// transitions in the slots; returns how many episodes ended and the
+    /// diffusion's iterations per step.
+    pub(crate) fn rollout(&mut self) -> Result<(u64, DiffusionIterations), TrainError> {
         let gamma = self.train.gamma as f32;
         let n = self.sim.robots.count;
         let p = self.layout.poi_capacity;
         let mut episodes_done = 0;
+        let mut diffusion = DiffusionIterations::default();
         self.laps.start();
         for _step in 0..self.train.num_steps {
             let (observations, critics) = self.observe_all();
             let batch = self.net.pack(&observations.iter().collect::<Vec<_>>(), self.device, PACK_MIN_ROWS);
             self.laps.lap("rollout: observations");
             let out = tch::no_grad(|| self.net.actor_packed(&batch));
+            diffusion.add(out.diffusion_iterations);
             let logits = Self::to_vec(&out.macro_logits)?;
             let mean = Self::to_vec(&out.local_mean)?;
             let log_std = Self::to_vec(&out.local_log_std)?;
@@ -330,7 +333,7 @@ impl Trainer {
             self.laps.lap("rollout: transitions");
         }
         self.episodes += episodes_done;
-        Ok(episodes_done)
+        Ok((episodes_done, diffusion))
     }
 }
 

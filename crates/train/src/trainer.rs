@@ -124,6 +124,39 @@ pub struct IterationStats {
     /// thread (`hsam_policy::profile::flops`; `hsam bench train`), else 0.
     #[serde(default)]
     pub update_flop: u64,
+    /// The hypergraph diffusion's iterations in the rollout's inference calls
+    /// (one call per step; iterations until every row of the step converged or
+    /// K_max); zero calls for MLP-SAMARL, which has no diffusion.
+    #[serde(default)]
+    pub diffusion_iterations: DiffusionIterations,
+}
+
+/// Iterations of the diffusion over a rollout's inference calls.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiffusionIterations {
+    /// Inference calls that ran the diffusion.
+    pub calls: u64,
+    /// Iterations summed over those calls.
+    pub total: u64,
+    /// The most iterations of one call.
+    pub max: u64,
+}
+
+impl DiffusionIterations {
+    /// Counts one call's `iterations` (0: the policy has no diffusion, not counted).
+    pub fn add(&mut self, iterations: i64) {
+        let Ok(k) = u64::try_from(iterations) else { return };
+        if k > 0 {
+            self.calls += 1;
+            self.total += k;
+            self.max = self.max.max(k);
+        }
+    }
+
+    /// Iterations per call (`None` without calls).
+    pub fn mean(&self) -> Option<f64> {
+        (self.calls > 0).then(|| self.total as f64 / self.calls as f64)
+    }
 }
 
 /// Everything about a run that is not a tensor (saved as JSON beside the weights).
@@ -259,7 +292,7 @@ impl Trainer {
         let start = Instant::now();
         self.opt.lr = learning_rate(&self.train, self.env_steps);
         // 1. Rollout (rollout.rs).
-        let episodes_ended = self.rollout()?;
+        let (episodes_ended, diffusion_iterations) = self.rollout()?;
         let rollout_s = start.elapsed().as_secs_f64();
         // 2.–3. Advantages and returns (update.rs).
         let batch = self.advantages()?;
@@ -289,6 +322,7 @@ impl Trainer {
             rollout_s,
             update_s,
             update_flop,
+            diffusion_iterations,
         })
     }
 

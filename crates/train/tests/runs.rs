@@ -71,6 +71,22 @@ fn the_local_critics_fit_of_the_macro_returns_is_measured_where_robots_decide() 
 }
 
 #[test]
+fn the_diffusions_iterations_are_counted_per_rollout_step() {
+    let (_, t) = small();
+    let k_max = PolicyConfig::default().diffusion.k_max as u64;
+    for method in LearnedMethod::ALL {
+        let d = trainer(method, 2).iterate().unwrap().diffusion_iterations;
+        if method == LearnedMethod::MlpSamarl {
+            assert_eq!((d.calls, d.mean()), (0, None), "MLP-SAMARL has no diffusion");
+        } else {
+            assert_eq!(d.calls, t.num_steps as u64, "{method:?}: one inference call per step");
+            let mean = d.mean().unwrap();
+            assert!(1.0 <= mean && mean <= d.max as f64 && d.max <= k_max, "{method:?}: {d:?}");
+        }
+    }
+}
+
+#[test]
 fn resume_continues_exactly_like_an_uninterrupted_run() {
     let mut a = trainer(LearnedMethod::HyperSamarl, 5);
     a.iterate().unwrap();
