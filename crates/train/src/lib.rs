@@ -19,5 +19,6 @@ pub use config::{TrainConfig, TrainConfigError};
 pub use controller::{ActionMode, EVAL_CHUNK, EVAL_WIDTH, LearnedController, Local, evaluate_policy};
 pub use imitate::{Demos, ImitationConfig, ImitationReport};
 pub use trainer::{
-    CHECKPOINT_FORMAT, CheckpointMeta, DiffusionIterations, IterationStats, LevelStats, LoadedPolicy, MODEL_PREFIX, TrainError, TrainState, Trainer,
+    CHECKPOINT_FORMAT, CheckpointMeta, DiffusionIterations, IterationStats, LevelStats, LoadedPolicy, MODEL_PREFIX, TrainError, TrainState,
+    Trainer,
 };
