@@ -3,16 +3,20 @@
 //! resumes every unfinished run from its checkpoint (or starts it), at most
 //! `jobs` side by side as `hsam train` child processes with one libtorch
 //! thread each, their output appended to `<run>/train.out`.
+//! `--validate` trains nothing: it plays the snapshots of the runs with
+//! `validate = N` on N validation scenarios (`hsam eval` children, one at a
+//! time) and lists them in `<run>/validation.csv`, the one to choose marked.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use hsam_eval::Stat;
 use hsam_policy::LearnedMethod;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
-use crate::files::{Experiment, checkpoint_paths, lock_holder, read_checkpoint_meta};
+use crate::files::{Experiment, checkpoint_paths, lock_holder, read_checkpoint_meta, write_atomic};
 use crate::train_cmd::{Init, parse_init};
 
 #[derive(Args)]
@@ -23,6 +27,11 @@ pub struct CampaignArgs {
     /// Print each run's state and what a start would do; start nothing.
     #[arg(long)]
     dry_run: bool,
+    /// Train nothing: play the snapshots of the runs with `validate` on the
+    /// validation split, one `hsam eval` at a time, while any run of the
+    /// plan trains (new snapshots come) and until none is left to play.
+    #[arg(long, conflicts_with = "dry_run")]
+    validate: bool,
 }
 
 /// The plan file as written.
@@ -56,6 +65,10 @@ struct RunFile {
     /// Keep the policy of every checkpoint (`hsam train --snapshots`).
     #[serde(default)]
     snapshots: bool,
+    /// Validation scenarios on which `hsam campaign --validate` plays each snapshot.
+    validate: Option<usize>,
+    /// The first snapshot (env steps) that `--validate` plays; default: every one after the start.
+    validate_from: Option<u64>,
 }
 
 /// `a/./b/../c` as `a/c`: `.` dropped, `..` cancelling the component before it (lexically).
@@ -90,6 +103,16 @@ pub struct Run {
     pub init: Init,
     pub demos: Option<usize>,
     pub snapshots: bool,
+    pub validate: Option<Validation>,
+}
+
+/// Which snapshots of a run `hsam campaign --validate` plays, and on how many scenarios.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Validation {
+    /// Validation scenarios per snapshot.
+    pub episodes: usize,
+    /// Snapshots from this many env steps on.
+    pub from: u64,
 }
 
 /// A checked plan: every field valid, every config loadable, names unique.
@@ -130,6 +153,13 @@ impl Plan {
                 (Init::Scratch, Some(_)) => bail!("{at}: demos: only with init = \"imitate:METHOD\""),
                 _ => {}
             }
+            let validate = match (r.validate, r.validate_from) {
+                (Some(0), _) => bail!("{at}: validate: expected at least 1 validation scenario, got 0"),
+                (Some(_), _) if !r.snapshots => bail!("{at}: validate: needs snapshots = true (the snapshots are what it plays)"),
+                (Some(episodes), from) => Some(Validation { episodes, from: from.unwrap_or(1) }),
+                (None, Some(_)) => bail!("{at}: validate_from: only with validate = EPISODES"),
+                (None, None) => None,
+            };
             let config = tidy(&base.join(&r.config));
             Experiment::load(&config).with_context(|| format!("{at}: config"))?;
             runs.push(Run {
@@ -142,6 +172,7 @@ impl Plan {
                 init,
                 demos: r.demos,
                 snapshots: r.snapshots,
+                validate,
             });
         }
         Ok(Self { jobs: file.jobs, runs })
@@ -241,9 +272,10 @@ fn describe(state: State, budget: u64, speed: Option<f64>) -> String {
     }
 }
 
-fn spawn(run: &Run, args: &[String]) -> Result<Child> {
+/// `hsam ARGS` as a child process for `run`, its output appended to `run`'s file `log`.
+fn spawn(run: &Run, args: &[String], log: &str) -> Result<Child> {
     std::fs::create_dir_all(&run.dir).with_context(|| format!("cannot create {}", run.dir.display()))?;
-    let log_path = run.dir.join("train.out");
+    let log_path = run.dir.join(log);
     let log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -257,7 +289,261 @@ fn spawn(run: &Run, args: &[String]) -> Result<Child> {
         .stdout(log)
         .stderr(err)
         .spawn()
-        .with_context(|| format!("cannot start hsam train for run {:?}", run.name))
+        .with_context(|| format!("cannot start hsam {} for run {:?}", args.first().map_or("", String::as_str), run.name))
+}
+
+/// Where `hsam campaign --validate` writes the evaluation of `run`'s snapshot at `steps`.
+pub fn validation_dir(run: &Path, episodes: usize, steps: u64) -> PathBuf {
+    run.join(format!("validation-{episodes}-{steps:07}"))
+}
+
+/// The run's finished snapshots (their checkpoint.json, written last, in
+/// place) with their env steps, in env-step order.
+fn snapshots(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
+    let dir = run.join("snapshots");
+    let entries = match std::fs::read_dir(&dir) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        other => other.with_context(|| format!("cannot list {}", dir.display()))?,
+    };
+    let mut found = Vec::new();
+    for entry in entries {
+        let path = entry.with_context(|| format!("cannot list {}", dir.display()))?.path();
+        let steps =
+            path.file_name().and_then(|n| n.to_str()).filter(|n| n.bytes().all(|b| b.is_ascii_digit())).and_then(|n| n.parse::<u64>().ok());
+        if let Some(steps) = steps
+            && checkpoint_paths(&path).1.exists()
+        {
+            found.push((steps, path));
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// The snapshots of `run` that `--validate` has still to play: from
+/// `validate_from` on, without a finished evaluation (its episodes.csv,
+/// written last), in env-step order.
+fn pending(run: &Run) -> Result<Vec<(u64, PathBuf)>> {
+    let Some(v) = run.validate else { return Ok(Vec::new()) };
+    let done: Vec<u64> = if run.dir.exists() {
+        validation_dirs(&run.dir, v.episodes)?.into_iter().filter(|(_, d)| d.join("episodes.csv").exists()).map(|(s, _)| s).collect()
+    } else {
+        Vec::new()
+    };
+    let mut left = snapshots(&run.dir)?;
+    left.retain(|(steps, _)| *steps >= v.from && !done.contains(steps));
+    Ok(left)
+}
+
+/// The directories `validation-EPISODES-STEPS` of `run` (STEPS all digits,
+/// padded or not: earlier ones were named by hand) with their env steps.
+fn validation_dirs(run: &Path, episodes: usize) -> Result<Vec<(u64, PathBuf)>> {
+    let prefix = format!("validation-{episodes}-");
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(run).with_context(|| format!("cannot list {}", run.display()))? {
+        let path = entry.with_context(|| format!("cannot list {}", run.display()))?.path();
+        let steps = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .and_then(|n| n.strip_prefix(&prefix))
+            .filter(|d| !d.is_empty() && d.bytes().all(|b| b.is_ascii_digit()))
+            .and_then(|d| d.parse::<u64>().ok());
+        if let Some(steps) = steps
+            && path.is_dir()
+        {
+            out.push((steps, path));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// The `hsam eval` arguments that play the snapshot `snapshot` (at `steps`) of `run`.
+fn eval_args(run: &Run, v: Validation, steps: u64, snapshot: &Path) -> Vec<String> {
+    let out = validation_dir(&run.dir, v.episodes, steps);
+    let mut args: Vec<String> = vec!["eval".into(), "--checkpoint".into(), snapshot.display().to_string()];
+    args.extend(["--split".into(), "validation".into(), "--episodes".into(), v.episodes.to_string()]);
+    args.extend(["--threads".into(), "1".into(), "--quiet".into(), "--out".into(), out.display().to_string()]);
+    args
+}
+
+/// The columns of a snapshot's row in results.json that choosing reads
+/// (others, e.g. the pedestrian distance, can be null there).
+#[derive(Clone, Debug, Deserialize)]
+pub struct Scores {
+    pub episodes: usize,
+    pub allocation_score: Stat,
+    pub social_score: Stat,
+    pub collision_rate: Stat,
+    pub collision_rate_human: Stat,
+    pub collision_rate_robot: Stat,
+    pub timeout_rate: Stat,
+}
+
+impl Scores {
+    fn as_plus_ss(&self) -> f64 {
+        self.allocation_score.mean + self.social_score.mean
+    }
+}
+
+/// One played snapshot of a run: its env steps and its row on the validation split.
+#[derive(Clone, Debug)]
+pub struct Played {
+    pub steps: u64,
+    pub summary: Scores,
+}
+
+/// Every snapshot of `run` played on `episodes` validation scenarios
+/// (`validation-EPISODES-STEPS/results.json`, whoever wrote it), in env-step order.
+fn played(run: &Path, episodes: usize) -> Result<Vec<Played>> {
+    let mut out = Vec::new();
+    for (steps, dir) in validation_dirs(run, episodes)? {
+        let file = dir.join("results.json");
+        if !file.exists() {
+            continue;
+        }
+        let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
+        let rows: Vec<Scores> =
+            serde_json::from_str(&text).with_context(|| format!("{}: not a results.json of hsam eval", file.display()))?;
+        let [summary] = <[Scores; 1]>::try_from(rows)
+            .map_err(|rows| anyhow::anyhow!("{}: expected the one row of a snapshot's evaluation, found {}", file.display(), rows.len()))?;
+        out.push(Played { steps, summary });
+    }
+    Ok(out)
+}
+
+/// The index of the highest of `values` (each a row's AS + SS mean, `None`
+/// where a row is missing); the first of equal ones: the project's rule for
+/// choosing a checkpoint on validation.
+pub fn highest(values: impl IntoIterator<Item = Option<f64>>) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for (i, v) in values.into_iter().enumerate() {
+        if let Some(v) = v
+            && best.is_none_or(|(_, b)| v > b)
+        {
+            best = Some((i, v));
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+/// One line of a run's validation.csv.
+#[derive(Serialize)]
+struct ValidationRow {
+    env_steps: u64,
+    episodes: usize,
+    allocation_score: f64,
+    allocation_score_ci95: f64,
+    social_score: f64,
+    social_score_ci95: f64,
+    as_plus_ss: f64,
+    collision_rate: f64,
+    collision_rate_human: f64,
+    collision_rate_robot: f64,
+    timeout_rate: f64,
+    /// The highest AS + SS of the file: the snapshot to choose.
+    best: bool,
+}
+
+/// Writes `run`'s validation.csv (every played snapshot, the best marked);
+/// returns the best one.
+fn write_validation_csv(run: &Path, episodes: usize) -> Result<Option<Played>> {
+    let rows = played(run, episodes)?;
+    let best = highest(rows.iter().map(|p| Some(p.summary.as_plus_ss())));
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for (i, p) in rows.iter().enumerate() {
+        let s = &p.summary;
+        w.serialize(ValidationRow {
+            env_steps: p.steps,
+            episodes: s.episodes,
+            allocation_score: s.allocation_score.mean,
+            allocation_score_ci95: s.allocation_score.ci95,
+            social_score: s.social_score.mean,
+            social_score_ci95: s.social_score.ci95,
+            as_plus_ss: s.as_plus_ss(),
+            collision_rate: s.collision_rate.mean,
+            collision_rate_human: s.collision_rate_human.mean,
+            collision_rate_robot: s.collision_rate_robot.mean,
+            timeout_rate: s.timeout_rate.mean,
+            best: best == Some(i),
+        })?;
+    }
+    let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("cannot write validation.csv: {e}"))?;
+    write_atomic(&run.join("validation.csv"), &bytes)?;
+    Ok(best.map(|i| rows[i].clone()))
+}
+
+/// "validation on N scenarios: K played, L to play; best: STEPS (AS a, SS s)".
+fn describe_validation(run: &Run) -> Result<Option<String>> {
+    let Some(v) = run.validate else { return Ok(None) };
+    let rows = if run.dir.exists() { played(&run.dir, v.episodes)? } else { Vec::new() };
+    let best = highest(rows.iter().map(|p| Some(p.summary.as_plus_ss()))).map_or(String::new(), |i| {
+        let s = &rows[i].summary;
+        format!("; best {} (AS {:.1}, SS {:.1})", rows[i].steps, s.allocation_score.mean, s.social_score.mean)
+    });
+    Ok(Some(format!("validation on {} scenarios: {} played, {} to play{best}", v.episodes, rows.len(), pending(run)?.len())))
+}
+
+/// `hsam campaign --validate`: plays every pending snapshot, in plan order
+/// and env-step order, one `hsam eval` child at a time (output appended to
+/// the run's validation.out), rewriting the run's validation.csv after each;
+/// waits for new snapshots while a run of the plan trains.
+fn validate(path: &Path, mut plan: Plan) -> Result<()> {
+    let mut failed: Vec<PathBuf> = Vec::new();
+    loop {
+        let next = plan.runs.iter().find_map(|run| {
+            let v = run.validate?;
+            match pending(run) {
+                Ok(left) => {
+                    left.into_iter().find(|(_, snap)| !failed.contains(snap)).map(|(steps, snap)| Ok((run.clone(), v, steps, snap)))
+                }
+                Err(e) => Some(Err(e)),
+            }
+        });
+        match next.transpose()? {
+            Some((run, v, steps, snap)) => {
+                eprintln!(
+                    "play {} on {} validation scenarios (output: {})",
+                    snap.display(),
+                    v.episodes,
+                    run.dir.join("validation.out").display()
+                );
+                let status = spawn(&run, &eval_args(&run, v, steps, &snap), "validation.out")?
+                    .wait()
+                    .with_context(|| format!("cannot wait for the evaluation of {}", snap.display()))?;
+                if !status.success() {
+                    eprintln!("failed to play {} ({status}); see {}", snap.display(), run.dir.join("validation.out").display());
+                    failed.push(snap);
+                    continue;
+                }
+                if let Some(best) = write_validation_csv(&run.dir, v.episodes)? {
+                    let s = &best.summary;
+                    eprintln!(
+                        "{}: best so far {} (AS {:.1}, SS {:.1}); all in {}",
+                        run.name,
+                        best.steps,
+                        s.allocation_score.mean,
+                        s.social_score.mean,
+                        run.dir.join("validation.csv").display()
+                    );
+                }
+            }
+            None if plan.runs.iter().any(|r| r.validate.is_some() && lock_holder(&r.dir).is_some()) => {
+                std::thread::sleep(RELOAD_EVERY);
+            }
+            None => break,
+        }
+        match Plan::load(path) {
+            Ok(p) => plan = p,
+            Err(e) => eprintln!("{e:#}; going on with the plan as it was"),
+        }
+    }
+    if !failed.is_empty() {
+        let names: Vec<String> = failed.iter().map(|p| p.display().to_string()).collect();
+        bail!("{} evaluation(s) failed: {}", failed.len(), names.join(", "));
+    }
+    eprintln!("nothing left to play: every snapshot to validate is played, and no run of the plan is training");
+    Ok(())
 }
 
 /// How often a running campaign looks at the plan and the runs again even
@@ -306,6 +592,9 @@ pub fn campaign(a: CampaignArgs) -> Result<()> {
             (Some(args), None) => format!("hsam {}", args.join(" ")),
         };
         println!("{:<44} {:<28} {action}", run.name, describe(st, run.steps, speed));
+        if let Some(line) = describe_validation(run)? {
+            println!("{:<44} {line}", "");
+        }
     }
     println!(
         "left: ≈ {hours:.1} h of training in the started runs at their recent speeds (≈ {:.1} h with {} side by side){}",
@@ -315,6 +604,9 @@ pub fn campaign(a: CampaignArgs) -> Result<()> {
     );
     if a.dry_run {
         return Ok(());
+    }
+    if a.validate {
+        return validate(&a.plan, plan);
     }
     // The plan is read again whenever one of this process's runs ends (and every
     // RELOAD_EVERY): edits to it (order, budgets, new runs) take effect at the next free slot.
@@ -327,7 +619,7 @@ pub fn campaign(a: CampaignArgs) -> Result<()> {
             let busy: Vec<String> = live.iter().map(|(r, _)| r.name.clone()).chain(failed.iter().cloned()).collect();
             for (run, args) in to_start(&plan, &busy, live.len())? {
                 eprintln!("start {} (output: {})", run.name, run.dir.join("train.out").display());
-                let child = spawn(&run, &args)?;
+                let child = spawn(&run, &args, "train.out")?;
                 live.push((run, child));
             }
             if live.is_empty() {
@@ -387,6 +679,17 @@ mod tests {
         assert_eq!(plan.jobs, 2);
         assert_eq!(plan.runs[0].dir, dir.path().join("runs/a"));
         assert_eq!(plan.runs[0].init, Init::Scratch);
+        assert_eq!(plan.runs[0].validate, None);
+        let kept = Plan::load(&write(dir.path(), "p.toml", &format!("out = \"runs\"\njobs = 2\n{run}snapshots = true\nvalidate = 200\n")))
+            .unwrap();
+        assert_eq!(kept.runs[0].validate, Some(Validation { episodes: 200, from: 1 }));
+        let from = Plan::load(&write(
+            dir.path(),
+            "p.toml",
+            &format!("out = \"runs\"\njobs = 2\n{run}snapshots = true\nvalidate = 8\nvalidate_from = 0\n"),
+        ))
+        .unwrap();
+        assert_eq!(from.runs[0].validate, Some(Validation { episodes: 8, from: 0 }));
         for (body, needle) in [
             (format!("out = \"r\"\njobs = 0\n{run}"), "jobs: expected at least 1"),
             ("out = \"r\"\njobs = 1\n".to_string(), "missing field `run`"),
@@ -398,6 +701,9 @@ mod tests {
             (format!("out = \"r\"\njobs = 1\n{}", run.replace("c.toml", "missing.toml")), "cannot read config file"),
             (format!("out = \"r\"\njobs = 1\n{run}typo = 1\n"), "unknown field `typo`"),
             (format!("out = \"r\"\njobs = 1\n{}", run.replace("\"a\"", "\"../a\"")), "name: expected a directory name"),
+            (format!("out = \"r\"\njobs = 1\n{run}validate = 200\n"), "validate: needs snapshots = true"),
+            (format!("out = \"r\"\njobs = 1\n{run}snapshots = true\nvalidate = 0\n"), "validate: expected at least 1"),
+            (format!("out = \"r\"\njobs = 1\n{run}validate_from = 4096\n"), "validate_from: only with validate"),
         ] {
             let p = write(dir.path(), "bad.toml", &body);
             let err = format!("{:#}", Plan::load(&p).unwrap_err());
@@ -426,6 +732,7 @@ mod tests {
             init: Init::Imitate(hsam_baselines::Method::GreedyOrca),
             demos: Some(30),
             snapshots: false,
+            validate: None,
         };
         let fresh = train_args(&run, State::Fresh).unwrap().join(" ");
         assert_eq!(
@@ -490,5 +797,88 @@ mod tests {
         // "a" failed here (busy, not running): three slots, one taken elsewhere, go to "c" and "d".
         let three = Plan { jobs: 3, ..plan };
         assert_eq!(names(to_start(&three, &["a".into()], 0).unwrap()), ["c", "d"]);
+    }
+
+    /// An evaluation's results.json with one row whose AS and SS are `a` and `s`.
+    fn results_json(a: f64, s: f64) -> String {
+        let e = hsam_eval::EpisodeMetrics {
+            seed: 0,
+            outcome: hsam_eval::Outcome::Success,
+            allocation_score: a,
+            social_score: s,
+            time_efficiency: 1.0,
+            discomfort_frequency: 0.0,
+            discomfort_severity: 0.0,
+            collisions: 0,
+            collisions_by_kind: Default::default(),
+            time: 1.0,
+            path_length: 1.0,
+            min_human_distance: None,
+            team_return: 0.0,
+        };
+        hsam_eval::report::summary_json(&[hsam_eval::Summary::of("hyper-samarl", "tiny", &[e])]).unwrap()
+    }
+
+    #[test]
+    fn validation_plays_finished_snapshots_from_its_first_step_once_and_marks_the_best() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "c.toml", hsam_eval::SHIPPED_CONFIGS[3].1);
+        let body = "out = \"runs\"\njobs = 1\n[[run]]\nname = \"a\"\nconfig = \"c.toml\"\nmethod = \"hyper-samarl\"\nseed = 1\nsteps = 100\nsnapshots = true\nvalidate = 8\nvalidate_from = 20\n";
+        let plan = Plan::load(&write(dir.path(), "p.toml", body)).unwrap();
+        let run = &plan.runs[0];
+        assert_eq!(pending(run).unwrap(), Vec::new(), "no run directory yet");
+        // Snapshots at 0, 20, 40 and 60 env steps; 60's is still being written (no checkpoint.json yet).
+        for steps in [0, 20, 40, 60] {
+            let snap = crate::train_cmd::snapshot_dir(&run.dir, steps);
+            std::fs::create_dir_all(&snap).unwrap();
+            std::fs::write(snap.join("checkpoint.safetensors"), b"w").unwrap();
+            if steps < 60 {
+                std::fs::write(snap.join("checkpoint.json"), b"{}").unwrap();
+            }
+        }
+        std::fs::create_dir_all(run.dir.join("snapshots/notes")).unwrap();
+        let steps = |v: Vec<(u64, PathBuf)>| v.into_iter().map(|(s, _)| s).collect::<Vec<_>>();
+        assert_eq!(steps(pending(run).unwrap()), [20, 40]);
+        let v = run.validate.unwrap();
+        let (s20, snap20) = pending(run).unwrap().remove(0);
+        assert_eq!(
+            eval_args(run, v, s20, &snap20).join(" "),
+            format!(
+                "eval --checkpoint {} --split validation --episodes 8 --threads 1 --quiet --out {}",
+                snap20.display(),
+                run.dir.join("validation-8-0000020").display()
+            )
+        );
+        // 20 played (results.json first, episodes.csv last, as hsam eval writes them); 40 only begun.
+        let out20 = validation_dir(&run.dir, 8, 20);
+        std::fs::create_dir_all(&out20).unwrap();
+        std::fs::write(out20.join("results.json"), results_json(80.0, 60.0)).unwrap();
+        assert_eq!(steps(pending(run).unwrap()), [20, 40], "no episodes.csv: not finished");
+        std::fs::write(out20.join("episodes.csv"), b"").unwrap();
+        assert_eq!(steps(pending(run).unwrap()), [40]);
+        // An evaluation on another scenario count, and one played by hand before validate_from, count as played at theirs.
+        let by_hand = run.dir.join("validation-8-0");
+        std::fs::create_dir_all(&by_hand).unwrap();
+        std::fs::write(by_hand.join("results.json"), results_json(90.0, 55.0)).unwrap();
+        let other = validation_dir(&run.dir, 200, 40);
+        std::fs::create_dir_all(&other).unwrap();
+        std::fs::write(other.join("results.json"), results_json(99.0, 99.0)).unwrap();
+        let best = write_validation_csv(&run.dir, 8).unwrap().unwrap();
+        assert_eq!(best.steps, 0, "90 + 55 beats 80 + 60");
+        let csv = std::fs::read_to_string(run.dir.join("validation.csv")).unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 3, "{csv}");
+        assert!(lines[0].starts_with("env_steps,episodes,allocation_score,") && lines[0].ends_with(",best"), "{csv}");
+        assert!(lines[1].starts_with("0,1,90.0,") && lines[1].ends_with(",true"), "{csv}");
+        assert!(lines[2].starts_with("20,1,80.0,") && lines[2].ends_with(",false"), "{csv}");
+        assert_eq!(describe_validation(run).unwrap().unwrap(), "validation on 8 scenarios: 2 played, 1 to play; best 0 (AS 90.0, SS 55.0)");
+        // A finished evaluation named by hand (unpadded) counts as played.
+        std::fs::create_dir_all(run.dir.join("validation-8-40")).unwrap();
+        std::fs::write(run.dir.join("validation-8-40/episodes.csv"), b"").unwrap();
+        assert_eq!(pending(run).unwrap(), Vec::new());
+        // A file that is not one evaluation's row is named.
+        std::fs::write(out20.join("results.json"), "[]").unwrap();
+        let err = format!("{:#}", played(&run.dir, 8).unwrap_err());
+        assert!(err.contains("validation-8-0000020/results.json") && err.contains("found 0"), "{err}");
     }
 }

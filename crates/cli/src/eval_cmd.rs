@@ -218,16 +218,8 @@ pub fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
 /// The index of the checkpoint whose as-trained row (key `keys[i]`) has
 /// the highest AS + SS mean; the first of equal ones.
 fn best(summaries: &[Summary], keys: &[String]) -> Option<usize> {
-    let mut best: Option<(usize, f64)> = None;
-    for (i, key) in keys.iter().enumerate() {
-        if let Some(s) = summaries.iter().find(|s| &s.method == key) {
-            let v = s.allocation_score.mean + s.social_score.mean;
-            if best.is_none_or(|(_, b)| v > b) {
-                best = Some((i, v));
-            }
-        }
-    }
-    best.map(|(i, _)| i)
+    let as_plus_ss = |key: &String| summaries.iter().find(|s| &s.method == key).map(|s| s.allocation_score.mean + s.social_score.mean);
+    crate::campaign::highest(keys.iter().map(as_plus_ss))
 }
 
 pub fn eval(a: EvalArgs) -> Result<()> {
