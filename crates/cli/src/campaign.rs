@@ -445,10 +445,13 @@ struct ValidationRow {
     best: bool,
 }
 
-/// Writes `run`'s validation.csv (every played snapshot, the best marked);
-/// returns the best one.
+/// Writes `run`'s validation.csv (every played snapshot, the best marked;
+/// none before the first) and returns the best one.
 fn write_validation_csv(run: &Path, episodes: usize) -> Result<Option<Played>> {
     let rows = played(run, episodes)?;
+    if rows.is_empty() {
+        return Ok(None);
+    }
     let best = highest(rows.iter().map(|p| Some(p.summary.as_plus_ss())));
     let mut w = csv::Writer::from_writer(Vec::new());
     for (i, p) in rows.iter().enumerate() {
@@ -486,9 +489,17 @@ fn describe_validation(run: &Run) -> Result<Option<String>> {
 
 /// `hsam campaign --validate`: plays every pending snapshot, in plan order
 /// and env-step order, one `hsam eval` child at a time (output appended to
-/// the run's validation.out), rewriting the run's validation.csv after each;
-/// waits for new snapshots while a run of the plan trains.
+/// the run's validation.out), rewriting the run's validation.csv at the
+/// start and after each; waits for new snapshots while a run of the plan trains.
 fn validate(path: &Path, mut plan: Plan) -> Result<()> {
+    // Evaluations played before (by hand, or by an earlier start) are listed at once.
+    for run in &plan.runs {
+        if let Some(v) = run.validate
+            && run.dir.exists()
+        {
+            write_validation_csv(&run.dir, v.episodes)?;
+        }
+    }
     let mut failed: Vec<PathBuf> = Vec::new();
     loop {
         let next = plan.runs.iter().find_map(|run| {
@@ -837,6 +848,8 @@ mod tests {
             }
         }
         std::fs::create_dir_all(run.dir.join("snapshots/notes")).unwrap();
+        assert!(write_validation_csv(&run.dir, 8).unwrap().is_none());
+        assert!(!run.dir.join("validation.csv").exists(), "nothing played: no file");
         let steps = |v: Vec<(u64, PathBuf)>| v.into_iter().map(|(s, _)| s).collect::<Vec<_>>();
         assert_eq!(steps(pending(run).unwrap()), [20, 40]);
         let v = run.validate.unwrap();
