@@ -719,3 +719,40 @@ fn smoke_campaign_starts_resumes_and_finishes_runs() {
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("runs/mlp") && err.contains("seed 1") && err.contains("seed 7"), "{err}");
 }
+
+/// `hsam campaign --validate`: plays every snapshot of a run after its start
+/// on the validation split once (a second start plays nothing), lists them in
+/// the run's validation.csv with one marked best, and the status shows it.
+#[test]
+fn smoke_campaign_validate_plays_each_snapshot_once() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("tiny-train.toml"), format!("{GOOD}{SMALL_TRAIN}")).unwrap();
+    let path = dir.path().join("plan.toml");
+    std::fs::write(
+        &path,
+        "out = \"runs\"\njobs = 1\n[[run]]\nname = \"hyper\"\nconfig = \"tiny-train.toml\"\nmethod = \"hyper-samarl\"\nseed = 0\nsteps = 64\nsnapshots = true\nvalidate = 2\n",
+    )
+    .unwrap();
+    let p = path.to_str().unwrap();
+    let o = hsam(&["campaign", p]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let o = hsam(&["campaign", "--validate", p]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success() && err.matches("play ").count() == 2, "snapshots 32 and 64, not 0: {stdout}{err}");
+    let run = dir.path().join("runs/hyper");
+    for steps in ["0000032", "0000064"] {
+        let report = std::fs::read_to_string(run.join(format!("validation-2-{steps}/report.md"))).unwrap();
+        assert!(report.contains("--split validation --episodes 2") && report.contains("the validation split"), "{report}");
+    }
+    assert!(!run.join("validation-2-0000000").exists());
+    let csv = std::fs::read_to_string(run.join("validation.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert!(lines.len() == 3 && lines[1].starts_with("32,2,") && lines[2].starts_with("64,2,"), "{csv}");
+    assert_eq!(csv.matches(",true").count(), 1, "{csv}");
+    let o = hsam(&["campaign", "--dry-run", p]);
+    let stdout = text(&o).0;
+    assert!(stdout.contains("validation on 2 scenarios: 2 played, 0 to play; best "), "{stdout}");
+    let o = hsam(&["campaign", "--validate", p]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success() && !err.contains("play ") && err.contains("nothing left to play"), "{stdout}{err}");
+}
