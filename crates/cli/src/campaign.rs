@@ -297,6 +297,11 @@ pub fn validation_dir(run: &Path, episodes: usize, steps: u64) -> PathBuf {
     run.join(format!("validation-{episodes}-{steps:07}"))
 }
 
+/// The env steps that a directory name of digits only (padded or not) stands for.
+fn steps_of(name: &str) -> Option<u64> {
+    name.bytes().all(|b| b.is_ascii_digit()).then(|| name.parse().ok()).flatten()
+}
+
 /// The run's finished snapshots (their checkpoint.json, written last, in
 /// place) with their env steps, in env-step order.
 fn snapshots(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
@@ -308,9 +313,7 @@ fn snapshots(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
     let mut found = Vec::new();
     for entry in entries {
         let path = entry.with_context(|| format!("cannot list {}", dir.display()))?.path();
-        let steps =
-            path.file_name().and_then(|n| n.to_str()).filter(|n| n.bytes().all(|b| b.is_ascii_digit())).and_then(|n| n.parse::<u64>().ok());
-        if let Some(steps) = steps
+        if let Some(steps) = path.file_name().and_then(|n| n.to_str()).and_then(steps_of)
             && checkpoint_paths(&path).1.exists()
         {
             found.push((steps, path));
@@ -342,13 +345,7 @@ fn validation_dirs(run: &Path, episodes: usize) -> Result<Vec<(u64, PathBuf)>> {
     let mut out = Vec::new();
     for entry in std::fs::read_dir(run).with_context(|| format!("cannot list {}", run.display()))? {
         let path = entry.with_context(|| format!("cannot list {}", run.display()))?.path();
-        let steps = path
-            .file_name()
-            .and_then(|n| n.to_str())
-            .and_then(|n| n.strip_prefix(&prefix))
-            .filter(|d| !d.is_empty() && d.bytes().all(|b| b.is_ascii_digit()))
-            .and_then(|d| d.parse::<u64>().ok());
-        if let Some(steps) = steps
+        if let Some(steps) = path.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_prefix(&prefix)).and_then(steps_of)
             && path.is_dir()
         {
             out.push((steps, path));
@@ -390,7 +387,7 @@ impl Scores {
 #[derive(Clone, Debug)]
 pub struct Played {
     pub steps: u64,
-    pub summary: Scores,
+    pub scores: Scores,
 }
 
 /// Every snapshot of `run` played on `episodes` validation scenarios
@@ -405,9 +402,9 @@ fn played(run: &Path, episodes: usize) -> Result<Vec<Played>> {
         let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
         let rows: Vec<Scores> =
             serde_json::from_str(&text).with_context(|| format!("{}: not a results.json of hsam eval", file.display()))?;
-        let [summary] = <[Scores; 1]>::try_from(rows)
+        let [scores] = <[Scores; 1]>::try_from(rows)
             .map_err(|rows| anyhow::anyhow!("{}: expected the one row of a snapshot's evaluation, found {}", file.display(), rows.len()))?;
-        out.push(Played { steps, summary });
+        out.push(Played { steps, scores });
     }
     Ok(out)
 }
@@ -452,10 +449,10 @@ fn write_validation_csv(run: &Path, episodes: usize) -> Result<Option<Played>> {
     if rows.is_empty() {
         return Ok(None);
     }
-    let best = highest(rows.iter().map(|p| Some(p.summary.as_plus_ss())));
+    let best = highest(rows.iter().map(|p| Some(p.scores.as_plus_ss())));
     let mut w = csv::Writer::from_writer(Vec::new());
     for (i, p) in rows.iter().enumerate() {
-        let s = &p.summary;
+        let s = &p.scores;
         w.serialize(ValidationRow {
             env_steps: p.steps,
             episodes: s.episodes,
@@ -480,8 +477,8 @@ fn write_validation_csv(run: &Path, episodes: usize) -> Result<Option<Played>> {
 fn describe_validation(run: &Run) -> Result<Option<String>> {
     let Some(v) = run.validate else { return Ok(None) };
     let rows = if run.dir.exists() { played(&run.dir, v.episodes)? } else { Vec::new() };
-    let best = highest(rows.iter().map(|p| Some(p.summary.as_plus_ss()))).map_or(String::new(), |i| {
-        let s = &rows[i].summary;
+    let best = highest(rows.iter().map(|p| Some(p.scores.as_plus_ss()))).map_or(String::new(), |i| {
+        let s = &rows[i].scores;
         format!("; best {} (AS {:.1}, SS {:.1})", rows[i].steps, s.allocation_score.mean, s.social_score.mean)
     });
     Ok(Some(format!("validation on {} scenarios: {} played, {} to play{best}", v.episodes, rows.len(), pending(run)?.len())))
@@ -528,7 +525,7 @@ fn validate(path: &Path, mut plan: Plan) -> Result<()> {
                     continue;
                 }
                 if let Some(best) = write_validation_csv(&run.dir, v.episodes)? {
-                    let s = &best.summary;
+                    let s = &best.scores;
                     eprintln!(
                         "{}: best so far {} (AS {:.1}, SS {:.1}); all in {}",
                         run.name,
