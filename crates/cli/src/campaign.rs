@@ -302,24 +302,29 @@ fn steps_of(name: &str) -> Option<u64> {
     name.bytes().all(|b| b.is_ascii_digit()).then(|| name.parse().ok()).flatten()
 }
 
-/// The run's finished snapshots (their checkpoint.json, written last, in
-/// place) with their env steps, in env-step order.
-fn snapshots(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
-    let dir = run.join("snapshots");
-    let entries = match std::fs::read_dir(&dir) {
+/// The entries of `dir` whose names, after `prefix`, are env steps
+/// ([`steps_of`]), in env-step order; none when `dir` does not exist yet.
+fn numbered(dir: &Path, prefix: &str) -> Result<Vec<(u64, PathBuf)>> {
+    let entries = match std::fs::read_dir(dir) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         other => other.with_context(|| format!("cannot list {}", dir.display()))?,
     };
     let mut found = Vec::new();
     for entry in entries {
         let path = entry.with_context(|| format!("cannot list {}", dir.display()))?.path();
-        if let Some(steps) = path.file_name().and_then(|n| n.to_str()).and_then(steps_of)
-            && checkpoint_paths(&path).1.exists()
-        {
+        if let Some(steps) = path.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_prefix(prefix)).and_then(steps_of) {
             found.push((steps, path));
         }
     }
     found.sort();
+    Ok(found)
+}
+
+/// The run's finished snapshots (their checkpoint.json, written last, in
+/// place) with their env steps, in env-step order.
+fn snapshots(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
+    let mut found = numbered(&run.join("snapshots"), "")?;
+    found.retain(|(_, path)| checkpoint_paths(path).1.exists());
     Ok(found)
 }
 
@@ -328,11 +333,8 @@ fn snapshots(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
 /// written last), in env-step order.
 fn pending(run: &Run) -> Result<Vec<(u64, PathBuf)>> {
     let Some(v) = run.validate else { return Ok(Vec::new()) };
-    let done: Vec<u64> = if run.dir.exists() {
-        validation_dirs(&run.dir, v.episodes)?.into_iter().filter(|(_, d)| d.join("episodes.csv").exists()).map(|(s, _)| s).collect()
-    } else {
-        Vec::new()
-    };
+    let done: Vec<u64> =
+        validation_dirs(&run.dir, v.episodes)?.into_iter().filter(|(_, d)| d.join("episodes.csv").exists()).map(|(s, _)| s).collect();
     let mut left = snapshots(&run.dir)?;
     left.retain(|(steps, _)| *steps >= v.from && !done.contains(steps));
     Ok(left)
@@ -341,18 +343,9 @@ fn pending(run: &Run) -> Result<Vec<(u64, PathBuf)>> {
 /// The directories `validation-EPISODES-STEPS` of `run` (STEPS all digits,
 /// padded or not: earlier ones were named by hand) with their env steps.
 fn validation_dirs(run: &Path, episodes: usize) -> Result<Vec<(u64, PathBuf)>> {
-    let prefix = format!("validation-{episodes}-");
-    let mut out = Vec::new();
-    for entry in std::fs::read_dir(run).with_context(|| format!("cannot list {}", run.display()))? {
-        let path = entry.with_context(|| format!("cannot list {}", run.display()))?.path();
-        if let Some(steps) = path.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_prefix(&prefix)).and_then(steps_of)
-            && path.is_dir()
-        {
-            out.push((steps, path));
-        }
-    }
-    out.sort();
-    Ok(out)
+    let mut found = numbered(run, &format!("validation-{episodes}-"))?;
+    found.retain(|(_, path)| path.is_dir());
+    Ok(found)
 }
 
 /// The `hsam eval` arguments that play the snapshot `snapshot` (at `steps`) of `run`.
@@ -476,7 +469,7 @@ fn write_validation_csv(run: &Path, episodes: usize) -> Result<Option<Played>> {
 /// "validation on N scenarios: K played, L to play; best: STEPS (AS a, SS s)".
 fn describe_validation(run: &Run) -> Result<Option<String>> {
     let Some(v) = run.validate else { return Ok(None) };
-    let rows = if run.dir.exists() { played(&run.dir, v.episodes)? } else { Vec::new() };
+    let rows = played(&run.dir, v.episodes)?;
     let best = highest(rows.iter().map(|p| Some(p.scores.as_plus_ss()))).map_or(String::new(), |i| {
         let s = &rows[i].scores;
         format!("; best {} (AS {:.1}, SS {:.1})", rows[i].steps, s.allocation_score.mean, s.social_score.mean)
@@ -491,9 +484,7 @@ fn describe_validation(run: &Run) -> Result<Option<String>> {
 fn validate(path: &Path, mut plan: Plan) -> Result<()> {
     // Evaluations played before (by hand, or by an earlier start) are listed at once.
     for run in &plan.runs {
-        if let Some(v) = run.validate
-            && run.dir.exists()
-        {
+        if let Some(v) = run.validate {
             write_validation_csv(&run.dir, v.episodes)?;
         }
     }
