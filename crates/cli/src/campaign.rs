@@ -549,6 +549,16 @@ fn validate(path: &Path, mut plan: Plan) -> Result<()> {
 /// when none of its own runs ended (a run trained elsewhere may have stopped).
 const RELOAD_EVERY: std::time::Duration = std::time::Duration::from_secs(60);
 
+/// The runs of `plan`, other than this process's `live` ones, whose lock a
+/// live process holds.
+fn trained_elsewhere(plan: &Plan, live: &[(Run, Child)]) -> Vec<String> {
+    plan.runs
+        .iter()
+        .filter(|r| !live.iter().any(|(l, _)| l.name == r.name) && lock_holder(&r.dir).is_some())
+        .map(|r| r.name.clone())
+        .collect()
+}
+
 /// The runs of `plan` to start now, in plan order, with their `hsam train`
 /// arguments: unfinished, not `busy` here (running or failed in this
 /// process), not being trained by another process; as many as the slots
@@ -607,12 +617,17 @@ pub fn campaign(a: CampaignArgs) -> Result<()> {
     if a.validate {
         return validate(&a.plan, plan);
     }
-    // The plan is read again whenever one of this process's runs ends (and every
-    // RELOAD_EVERY): edits to it (order, budgets, new runs) take effect at the next free slot.
+    // The plan is read again whenever one of this process's runs ends, a run trained
+    // elsewhere starts or ends, and every RELOAD_EVERY: edits to it (order, budgets,
+    // new runs) take effect at the next free slot.
     let mut live: Vec<(Run, Child)> = Vec::new();
     let mut failed: Vec<String> = Vec::new();
     let mut reload = true;
     let mut last_reload = std::time::Instant::now();
+    // Runs of the plan that another process trains (e.g. those of an earlier
+    // start whose `hsam campaign` was stopped): while any is, this process
+    // waits for them and takes over their slots instead of exiting.
+    let (mut elsewhere, mut waiting): (Vec<String>, bool) = (Vec::new(), false);
     loop {
         if reload {
             let busy: Vec<String> = live.iter().map(|(r, _)| r.name.clone()).chain(failed.iter().cloned()).collect();
@@ -621,13 +636,22 @@ pub fn campaign(a: CampaignArgs) -> Result<()> {
                 let child = spawn(&run, &args, "train.out")?;
                 live.push((run, child));
             }
+            let held = trained_elsewhere(&plan, &live);
             if live.is_empty() {
-                eprintln!("nothing to start: every run of the plan is done, failed here, or trained by another process");
-                break;
+                if held.is_empty() {
+                    eprintln!("nothing to start: every run of the plan is done or failed here");
+                    break;
+                }
+                if !waiting || held != elsewhere {
+                    eprintln!("waiting: another process trains {}; this one goes on when they end", held.join(", "));
+                }
             }
+            waiting = live.is_empty();
+            elsewhere = held;
             (reload, last_reload) = (false, std::time::Instant::now());
         }
         std::thread::sleep(std::time::Duration::from_secs(1));
+        reload |= trained_elsewhere(&plan, &live) != elsewhere;
         let mut k = 0;
         while k < live.len() {
             let status = live[k].1.try_wait().with_context(|| format!("cannot wait for run {:?}", live[k].0.name))?;

@@ -705,14 +705,37 @@ fn smoke_campaign_starts_resumes_and_finishes_runs() {
     let log = std::fs::read_to_string(dir.path().join("runs/hyper/train_log.csv")).unwrap();
     assert_eq!(log.lines().count(), 1 + 96 / 32, "one row per iteration across the resume: {log}");
 
-    // A run another process is training is left to it, and takes one of the two job slots.
-    std::fs::write(dir.path().join("runs/hyper/train.lock"), std::process::id().to_string()).unwrap();
+    // A run another process is training is left to it and takes one of the two job
+    // slots; once the rest is done the campaign waits for it, and when that process
+    // ends without finishing the run, resumes it.
+    let mut holder = Command::new("sleep").arg("600").spawn().unwrap();
+    std::fs::write(dir.path().join("runs/hyper/train.lock"), holder.id().to_string()).unwrap();
     std::fs::write(&path, plan(128, 1)).unwrap();
-    let o = hsam(&["campaign", p]);
-    let (stdout, err) = text(&o);
+    let mut campaign = Command::new(env!("CARGO_BIN_EXE_hsam"))
+        .args(["campaign", p])
+        .current_dir(root())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = String::new();
+    for line in std::io::BufRead::lines(std::io::BufReader::new(campaign.stderr.take().unwrap())) {
+        let line = line.unwrap();
+        err.push_str(&line);
+        err.push('\n');
+        if line.starts_with("waiting: another process trains hyper") {
+            assert_eq!((steps("hyper"), steps("mlp")), (96, 128), "{err}");
+            holder.kill().unwrap();
+            holder.wait().unwrap();
+        }
+    }
+    let o = campaign.wait_with_output().unwrap();
+    let _ = holder.kill();
+    let _ = holder.wait();
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(o.status.success() && stdout.contains("being trained by another process"), "{stdout}{err}");
-    assert_eq!((steps("hyper"), steps("mlp")), (96, 128));
-    std::fs::remove_file(dir.path().join("runs/hyper/train.lock")).unwrap();
+    assert!(err.find("finished mlp") < err.find("waiting: ") && err.contains("start hyper"), "{err}");
+    assert_eq!((steps("hyper"), steps("mlp")), (128, 128));
 
     std::fs::write(&path, plan(160, 7)).unwrap();
     let o = hsam(&["campaign", p]);
