@@ -549,6 +549,26 @@ fn validate(path: &Path, mut plan: Plan) -> Result<()> {
 /// when none of its own runs ended (a run trained elsewhere may have stopped).
 const RELOAD_EVERY: std::time::Duration = std::time::Duration::from_secs(60);
 
+/// When the plan's file was last saved (`None` where the file system cannot
+/// say: then only the other reasons reload it).
+fn modified(path: &Path) -> Option<std::time::SystemTime> {
+    std::fs::metadata(path).and_then(|m| m.modified()).ok()
+}
+
+/// For a run this process trains, `launched` with its budget then: the env
+/// steps of its checkpoint if the plan has since lowered its budget and that
+/// checkpoint (with its snapshot, for runs that keep them) has reached the new
+/// one — the point to stop it at, losing nothing the plan asks for.
+fn pause_point(plan: &Plan, launched: &Run) -> Result<Option<u64>> {
+    let Some(run) = plan.runs.iter().find(|r| r.name == launched.name && r.steps < launched.steps) else {
+        return Ok(None);
+    };
+    Ok(match state(run)? {
+        State::Done(s) if !run.snapshots || crate::train_cmd::snapshot_dir(&run.dir, s).join("checkpoint.json").exists() => Some(s),
+        _ => None,
+    })
+}
+
 /// The runs of `plan`, other than this process's `live` ones, whose lock a
 /// live process holds.
 fn trained_elsewhere(plan: &Plan, live: &[(Run, Child)]) -> Vec<String> {
@@ -617,9 +637,10 @@ pub fn campaign(a: CampaignArgs) -> Result<()> {
     if a.validate {
         return validate(&a.plan, plan);
     }
-    // The plan is read again whenever one of this process's runs ends, a run trained
-    // elsewhere starts or ends, and every RELOAD_EVERY: edits to it (order, budgets,
-    // new runs) take effect at the next free slot.
+    // The plan is read again whenever it is saved, one of this process's runs ends, a
+    // run trained elsewhere starts or ends, and every RELOAD_EVERY: edits to it (order,
+    // budgets, new runs) take effect at the next free slot, and a running run whose
+    // budget was lowered stops at its first checkpoint at or past the new one.
     let mut live: Vec<(Run, Child)> = Vec::new();
     let mut failed: Vec<String> = Vec::new();
     let mut reload = true;
@@ -628,6 +649,7 @@ pub fn campaign(a: CampaignArgs) -> Result<()> {
     // start whose `hsam campaign` was stopped): while any is, this process
     // waits for them and takes over their slots instead of exiting.
     let (mut elsewhere, mut waiting): (Vec<String>, bool) = (Vec::new(), false);
+    let mut plan_time = modified(&a.plan);
     loop {
         if reload {
             let busy: Vec<String> = live.iter().map(|(r, _)| r.name.clone()).chain(failed.iter().cloned()).collect();
@@ -669,12 +691,25 @@ pub fn campaign(a: CampaignArgs) -> Result<()> {
                 }
             }
         }
-        reload |= last_reload.elapsed() >= RELOAD_EVERY;
+        reload |= last_reload.elapsed() >= RELOAD_EVERY || modified(&a.plan) != plan_time;
         if reload {
+            plan_time = modified(&a.plan);
             match Plan::load(&a.plan) {
                 Ok(p) => plan = p,
                 Err(e) => eprintln!("{e:#}; going on with the plan as it was"),
             }
+        }
+        let mut k = 0;
+        while k < live.len() {
+            let Some(steps) = pause_point(&plan, &live[k].0)? else {
+                k += 1;
+                continue;
+            };
+            let (run, mut child) = live.swap_remove(k);
+            child.kill().with_context(|| format!("cannot stop run {:?}", run.name))?;
+            child.wait().with_context(|| format!("cannot wait for run {:?}", run.name))?;
+            eprintln!("paused {} at its checkpoint of {steps} env steps: the plan lowered its budget from {}", run.name, run.steps);
+            reload = true;
         }
     }
     if !failed.is_empty() {

@@ -743,6 +743,63 @@ fn smoke_campaign_starts_resumes_and_finishes_runs() {
     assert!(!o.status.success() && err.contains("runs/mlp") && err.contains("seed 1") && err.contains("seed 7"), "{err}");
 }
 
+/// `hsam campaign`: lowering the budget of a run it is training, by saving
+/// the plan, stops that run at its first checkpoint (and snapshot) at or past
+/// the new budget, and the campaign ends with the run done by the plan.
+#[test]
+fn smoke_campaign_pauses_a_run_whose_budget_is_lowered() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("tiny-train.toml"), format!("{GOOD}{SMALL_TRAIN}")).unwrap();
+    let plan = |steps: u64| {
+        format!(
+            "out = \"runs\"\njobs = 1\n[[run]]\nname = \"mlp\"\nconfig = \"tiny-train.toml\"\nmethod = \"mlp-samarl\"\nseed = 0\nsteps = {steps}\nsnapshots = true\n"
+        )
+    };
+    let path = dir.path().join("plan.toml");
+    std::fs::write(&path, plan(320_000)).unwrap();
+    let run = dir.path().join("runs/mlp");
+    let steps = || -> u64 {
+        std::fs::read_to_string(run.join("checkpoint.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|m| m["state"]["env_steps"].as_u64())
+            .unwrap_or(0)
+    };
+    let mut campaign = Command::new(env!("CARGO_BIN_EXE_hsam"))
+        .args(["campaign", path.to_str().unwrap()])
+        .current_dir(root())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while steps() < 64 {
+        assert!(start.elapsed().as_secs() < 300 && campaign.try_wait().unwrap().is_none(), "no checkpoint at 64 env steps");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let budget = steps() + 32;
+    std::fs::write(&path, plan(budget)).unwrap();
+    let saved = std::time::Instant::now();
+    let status = loop {
+        if let Some(status) = campaign.try_wait().unwrap() {
+            break status;
+        }
+        if saved.elapsed().as_secs() > 120 {
+            campaign.kill().unwrap();
+            panic!("the campaign went on training 2 minutes after its budget was lowered to {budget}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut campaign.stderr.take().unwrap(), &mut err).unwrap();
+    let paused = steps();
+    assert!(status.success() && err.contains(&format!("paused mlp at its checkpoint of {paused} env steps")), "{err}");
+    assert!((budget..320_000).contains(&paused), "paused at {paused}, budget {budget}: {err}");
+    assert!(run.join(format!("snapshots/{paused:010}/checkpoint.json")).exists());
+    let o = hsam(&["campaign", "--dry-run", path.to_str().unwrap()]);
+    assert!(text(&o).0.contains(&format!("done ({paused} env steps)")), "{}", text(&o).0);
+}
+
 /// `hsam campaign --validate`: plays every snapshot of a run after its start
 /// on the validation split once (a second start plays nothing), lists them in
 /// the run's validation.csv with one marked best, and the status shows it.
