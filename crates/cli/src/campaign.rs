@@ -466,6 +466,29 @@ fn write_validation_csv(run: &Path, episodes: usize) -> Result<Option<Played>> {
     Ok(best.map(|i| rows[i].clone()))
 }
 
+/// Where `hsam campaign --validate` keeps the policy of a run's best
+/// validated snapshot. Unlike `snapshots/` (git-ignored, so lost with the
+/// machine) it is meant to be committed with the run, so the choice survives
+/// a fresh checkout.
+pub fn best_dir(run: &Path) -> PathBuf {
+    run.join("validation-best")
+}
+
+/// Copies `run`'s snapshot at `steps` into [`best_dir`] unless that holds it
+/// already; a snapshot no longer on disk is reported and what is kept stays.
+fn keep_best(run: &Path, steps: u64) -> Result<()> {
+    let to = best_dir(run);
+    if to.join("checkpoint.json").exists() && read_checkpoint_meta(&to)?.state.env_steps == steps {
+        return Ok(());
+    }
+    let from = crate::train_cmd::snapshot_dir(run, steps);
+    if !from.join("checkpoint.json").exists() {
+        eprintln!("{}: its best validated snapshot ({steps} env steps) is not on disk; {} is left as it is", run.display(), to.display());
+        return Ok(());
+    }
+    crate::train_cmd::export_policy(&from, &to)
+}
+
 /// "validation on N scenarios: K played, L to play; best: STEPS (AS a, SS s)".
 fn describe_validation(run: &Run) -> Result<Option<String>> {
     let Some(v) = run.validate else { return Ok(None) };
@@ -484,8 +507,10 @@ fn describe_validation(run: &Run) -> Result<Option<String>> {
 fn validate(path: &Path, mut plan: Plan) -> Result<()> {
     // Evaluations played before (by hand, or by an earlier start) are listed at once.
     for run in &plan.runs {
-        if let Some(v) = run.validate {
-            write_validation_csv(&run.dir, v.episodes)?;
+        if let Some(v) = run.validate
+            && let Some(best) = write_validation_csv(&run.dir, v.episodes)?
+        {
+            keep_best(&run.dir, best.steps)?;
         }
     }
     let mut failed: Vec<PathBuf> = Vec::new();
@@ -516,6 +541,7 @@ fn validate(path: &Path, mut plan: Plan) -> Result<()> {
                     continue;
                 }
                 if let Some(best) = write_validation_csv(&run.dir, v.episodes)? {
+                    keep_best(&run.dir, best.steps)?;
                     let s = &best.scores;
                     eprintln!(
                         "{}: best so far {} (AS {:.1}, SS {:.1}); all in {}",

@@ -829,6 +829,13 @@ fn smoke_campaign_validate_plays_each_snapshot_once() {
     let lines: Vec<&str> = csv.lines().collect();
     assert!(lines.len() == 3 && lines[1].starts_with("32,2,") && lines[2].starts_with("64,2,"), "{csv}");
     assert_eq!(csv.matches(",true").count(), 1, "{csv}");
+    // The best snapshot's policy is kept beside validation.csv, byte for byte.
+    let best = lines.iter().find(|l| l.ends_with(",true")).and_then(|l| l.split(',').next()).unwrap();
+    let kept = std::fs::read(run.join("validation-best/checkpoint.safetensors")).unwrap();
+    let snap = std::fs::read(run.join(format!("snapshots/{:010}/checkpoint.safetensors", best.parse::<u64>().unwrap()))).unwrap();
+    assert!(kept == snap, "validation-best/ is not the snapshot at {best}");
+    let meta = std::fs::read_to_string(run.join("validation-best/checkpoint.json")).unwrap();
+    assert!(meta.contains(&format!("\"env_steps\": {best}")), "{meta}");
     let o = hsam(&["campaign", "--dry-run", p]);
     let stdout = text(&o).0;
     assert!(stdout.contains("validation on 2 scenarios: 2 played, 0 to play; best "), "{stdout}");
