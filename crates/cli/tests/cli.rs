@@ -202,6 +202,49 @@ fn smoke_render_check_config_bench() {
     assert_eq!(v["config"], "tiny");
 }
 
+/// The `.toml` files under `dir`, recursively, sorted, as paths relative to the repository root.
+fn toml_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(root().join(dir)).unwrap().map(|e| e.unwrap().path()).collect();
+    entries.sort();
+    for path in entries {
+        let rel = dir.join(path.file_name().unwrap());
+        if path.is_dir() {
+            toml_files(&rel, out);
+        } else if path.extension().is_some_and(|e| e == "toml") {
+            out.push(rel);
+        }
+    }
+}
+
+/// Every experiment file the repository ships (configs/, results/) passes
+/// `check-config`, and every campaign plan (`campaign.toml`) reads with
+/// `campaign --dry-run`: a plan edited by hand into a TOML error leaves a
+/// running campaign on its old plan, and a clean clone could not start it.
+#[test]
+fn shipped_experiment_files_and_plans_parse() {
+    let mut files = Vec::new();
+    toml_files(Path::new("configs"), &mut files);
+    toml_files(Path::new("results"), &mut files);
+    let (plans, experiments): (Vec<PathBuf>, Vec<PathBuf>) =
+        files.into_iter().partition(|f| f.file_name().is_some_and(|n| n == "campaign.toml"));
+    assert!(experiments.len() >= 6 && !plans.is_empty(), "found {experiments:?} and {plans:?}");
+
+    let mut args = vec!["check-config"];
+    args.extend(experiments.iter().map(|f| f.to_str().unwrap()));
+    let o = hsam(&args);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    for f in &experiments {
+        assert!(stdout.contains(&format!("# {}: ok", f.display())), "{} not checked: {stdout}", f.display());
+    }
+
+    for plan in &plans {
+        let o = hsam(&["campaign", "--dry-run", plan.to_str().unwrap()]);
+        let (_, err) = text(&o);
+        assert!(o.status.success(), "{}: {err}", plan.display());
+    }
+}
+
 #[test]
 fn help_on_every_subcommand() {
     for sub in ["reproduce", "eval", "render", "bench", "check-config"] {
