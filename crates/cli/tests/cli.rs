@@ -245,6 +245,42 @@ fn shipped_experiment_files_and_plans_parse() {
     }
 }
 
+/// scripts/train-gpu with `config` and a stand-in Python that says its
+/// torch sees a GPU: its exit code and stderr.
+fn train_gpu_without_a_gpu(config: &Path) -> (Option<i32>, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let py = dir.path().join("python");
+    std::fs::write(&py, format!("#!/bin/sh\necho {}\n", dir.path().display())).unwrap();
+    std::fs::set_permissions(&py, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let o = Command::new("scripts/train-gpu")
+        .arg(dir.path().join("run"))
+        .env("HSAM_BIN", env!("CARGO_BIN_EXE_hsam"))
+        .env("PYTHON", &py)
+        .env("CONFIG", config)
+        .current_dir(root())
+        .output()
+        .expect("scripts/train-gpu runs");
+    (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+/// The prepared GPU run rewrites the rollout size of the shipped configs
+/// into a valid file and reaches `--device cuda` (which fails here, with
+/// its reason), and refuses a file it cannot rewrite before any GPU work.
+#[test]
+fn train_gpu_prepares_its_config_before_any_gpu_work() {
+    for config in ["configs/3r5h10p.toml", "results/encounters/3r5h10p-target-axes-train-ring40.toml"] {
+        let (code, err) = train_gpu_without_a_gpu(Path::new(config));
+        assert_eq!(code, Some(1), "{config}: {err}");
+        assert!(err.contains("error: --device cuda: "), "{config}: {err}");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("no-rollout.toml");
+    std::fs::write(&bad, "[train]\nnum_envs = 4\n").unwrap();
+    let (code, err) = train_gpu_without_a_gpu(&bad);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("no-rollout.toml") && err.contains("num_steps") && !err.contains("--device cuda"), "{err}");
+}
+
 #[test]
 fn help_on_every_subcommand() {
     for sub in ["reproduce", "eval", "render", "bench", "check-config"] {
