@@ -470,7 +470,7 @@ pub fn export_policy(from: &Path, to: &Path) -> Result<()> {
 
 #[derive(Args)]
 pub struct PlotArgs {
-    /// Training run directories (train_log.csv, checkpoint.json); runs that differ only in their seed form a band (the legend names the settings in which the others differ).
+    /// Training run directories (train_log.csv, checkpoint.json; the log up to the checkpoint's iteration); runs that differ only in their seed form a band (the legend names the settings in which the others differ).
     #[arg(required = true, value_name = "DIR")]
     runs: Vec<PathBuf>,
     #[arg(long, value_enum, default_value = "mean-return")]
@@ -483,11 +483,16 @@ pub struct PlotArgs {
 pub fn plot(a: PlotArgs) -> Result<()> {
     let (mut keys, mut runs) = (Vec::new(), Vec::new());
     for dir in &a.runs {
-        let rows = read_log(&dir.join("train_log.csv"), u64::MAX)?;
+        let meta = read_checkpoint_meta(dir);
+        // Rows past the checkpoint are iterations a resume would train again (it drops them), so
+        // the curve ends at the checkpoint: the same figure from a running run's directory as from
+        // its commit. A directory without a checkpoint is plotted whole.
+        let up_to = meta.as_ref().map_or(u64::MAX, |m| m.state.iteration);
+        let rows = read_log(&dir.join("train_log.csv"), up_to)?;
         if rows.is_empty() {
             bail!("{}: no training log rows", dir.join("train_log.csv").display());
         }
-        let key = match read_checkpoint_meta(dir) {
+        let key = match meta {
             Ok(meta) => {
                 let meta = meta.upgraded().map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
                 let init = meta.state.imitation.as_ref().map_or(String::new(), |r| format!(", warm start: {}", r.demonstrator));

@@ -387,6 +387,21 @@ fn smoke_train_resume_eval_render_plot() {
     let o = hsam(&["plot", r, "--metric", "val-allocation-score", "--out", png.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o).1);
     assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    // A logged iteration past the checkpoint (a run still training) is not drawn: same figure.
+    let log_path = run.join("train_log.csv");
+    let log = std::fs::read_to_string(&log_path).unwrap();
+    let last = log.lines().last().unwrap();
+    let mut fields: Vec<String> = last.split(',').map(str::to_string).collect();
+    let col = |name: &str| log.lines().next().unwrap().split(',').position(|h| h == name).unwrap();
+    let (it, steps) = (col("iteration"), col("env_steps"));
+    fields[it] = (fields[it].parse::<u64>().unwrap() + 1).to_string();
+    fields[steps] = (fields[steps].parse::<u64>().unwrap() * 2).to_string();
+    fields[col("val_allocation_score")] = "100".to_string();
+    std::fs::write(&log_path, format!("{log}{}\n", fields.join(","))).unwrap();
+    let png2 = dir.path().join("c2.png");
+    let o = hsam(&["plot", r, "--metric", "val-allocation-score", "--out", png2.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    assert!(std::fs::read(&png).unwrap() == std::fs::read(&png2).unwrap(), "a row past the checkpoint changed the figure");
 
     // Bad checkpoints: corrupt JSON, truncated weights, another config shape.
     let bad = dir.path().join("bad");
