@@ -483,23 +483,23 @@ pub struct PlotArgs {
 pub fn plot(a: PlotArgs) -> Result<()> {
     let (mut keys, mut runs) = (Vec::new(), Vec::new());
     for dir in &a.runs {
-        let meta = read_checkpoint_meta(dir);
         // Rows past the checkpoint are iterations a resume would train again (it drops them), so
         // the curve ends at the checkpoint: the same figure from a running run's directory as from
-        // its commit. A directory without a checkpoint is plotted whole.
+        // its commit. A directory without checkpoint.json is plotted whole; an unreadable one is an error.
+        let meta = if dir.join("checkpoint.json").exists() { Some(read_checkpoint_meta(dir)?) } else { None };
         let up_to = meta.as_ref().map_or(u64::MAX, |m| m.state.iteration);
         let rows = read_log(&dir.join("train_log.csv"), up_to)?;
         if rows.is_empty() {
             bail!("{}: no training log rows", dir.join("train_log.csv").display());
         }
         let key = match meta {
-            Ok(meta) => {
+            Some(meta) => {
                 let meta = meta.upgraded().map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
                 let init = meta.state.imitation.as_ref().map_or(String::new(), |r| format!(", warm start: {}", r.demonstrator));
                 let group = format!("{} on {}", meta.state.method.label(), meta.sim.name);
                 RunKey { base: format!("{group}{init}"), group, settings: settings(&meta.sim, &meta.policy, &meta.train)? }
             }
-            Err(_) => RunKey { base: dir.display().to_string(), group: dir.display().to_string(), settings: BTreeMap::new() },
+            None => RunKey { base: dir.display().to_string(), group: dir.display().to_string(), settings: BTreeMap::new() },
         };
         let run: Vec<(f64, f64)> = rows.iter().filter_map(|r| a.metric.pick(r).map(|v| (r.env_steps as f64, v))).collect();
         keys.push(key);

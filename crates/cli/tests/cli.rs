@@ -411,6 +411,10 @@ fn smoke_train_resume_eval_render_plot() {
     let o = hsam(&["eval", "--checkpoint", bad.to_str().unwrap(), "--episodes", "1"]);
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("checkpoint.json") && !err.contains("panicked"), "{err}");
+    std::fs::copy(run.join("train_log.csv"), bad.join("train_log.csv")).unwrap();
+    let o = hsam(&["plot", bad.to_str().unwrap(), "--out", dir.path().join("bad.png").to_str().unwrap()]);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("checkpoint.json") && !err.contains("panicked"), "{err}");
     std::fs::copy(run.join("checkpoint.json"), bad.join("checkpoint.json")).unwrap();
     let bytes = std::fs::read(run.join("checkpoint.safetensors")).unwrap();
     std::fs::write(bad.join("checkpoint.safetensors"), &bytes[..bytes.len() / 2]).unwrap();
