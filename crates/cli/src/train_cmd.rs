@@ -13,7 +13,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tch::Device;
 
-use crate::files::{Experiment, RunLock, read_checkpoint, read_checkpoint_meta, write_atomic, write_checkpoint};
+use crate::files::{Experiment, RunLock, checkpoint_paths, read_checkpoint, read_checkpoint_meta, write_atomic, write_checkpoint};
 use crate::settings::settings;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -486,7 +486,7 @@ pub fn plot(a: PlotArgs) -> Result<()> {
         // Rows past the checkpoint are iterations a resume would train again (it drops them), so
         // the curve ends at the checkpoint: the same figure from a running run's directory as from
         // its commit. A directory without checkpoint.json is plotted whole; an unreadable one is an error.
-        let meta = if dir.join("checkpoint.json").exists() { Some(read_checkpoint_meta(dir)?) } else { None };
+        let meta = if checkpoint_paths(dir).1.exists() { Some(read_checkpoint_meta(dir)?) } else { None };
         let up_to = meta.as_ref().map_or(u64::MAX, |m| m.state.iteration);
         let rows = read_log(&dir.join("train_log.csv"), up_to)?;
         if rows.is_empty() {
