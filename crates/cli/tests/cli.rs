@@ -281,14 +281,19 @@ fn train_gpu_prepares_its_config_before_any_gpu_work() {
     assert!(err.contains("no-rollout.toml") && err.contains("num_steps") && !err.contains("--device cuda"), "{err}");
 }
 
-/// `git` in `dir`, asserting success; its stdout.
-fn git(dir: &Path, args: &[&str]) -> String {
-    let o = Command::new("git")
+/// `git` in `dir` with a committer identity.
+fn git_output(dir: &Path, args: &[&str]) -> Output {
+    Command::new("git")
         .args(["-c", "user.name=test", "-c", "user.email=test@example.com"])
         .args(args)
         .current_dir(dir)
         .output()
-        .expect("git runs");
+        .expect("git runs")
+}
+
+/// `git` in `dir`, asserting success; its stdout.
+fn git(dir: &Path, args: &[&str]) -> String {
+    let o = git_output(dir, args);
     assert!(o.status.success(), "git {args:?}: {}", String::from_utf8_lossy(&o.stderr));
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
@@ -327,11 +332,7 @@ fn device_tree_slims_the_travelling_tree_and_restores_it() {
     let bytes: u64 = text(&tree("size")).0.trim().parse().unwrap();
     assert!(bytes < 100_000, "{bytes}");
     assert_eq!(std::fs::read_to_string(repo.join("results/run/train_log.csv")).unwrap(), "iteration\n1\n2\n");
-    let commit = Command::new("git")
-        .args(["-c", "user.name=t", "-c", "user.email=t@e", "commit", "-q", "--allow-empty", "-m", "x"])
-        .current_dir(repo)
-        .output()
-        .unwrap();
+    let commit = git_output(repo, &["commit", "-q", "--allow-empty", "-m", "x"]);
     assert!(!commit.status.success(), "a commit while slim was taken");
     let again = tree("slim");
     assert_eq!(again.status.code(), Some(2), "{}", text(&again).1);
