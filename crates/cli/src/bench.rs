@@ -237,10 +237,19 @@ struct TrainBench {
     profile: Vec<(&'static str, f64)>,
 }
 
+/// A [`TrainBench`] as `--json` prints it: with the CPU kernels it ran on.
+#[derive(Serialize)]
+struct TrainRecord<'a> {
+    /// `--numerics`.
+    numerics: &'static str,
+    #[serde(flatten)]
+    bench: &'a TrainBench,
+}
+
 /// `hsam bench train`: whole training iterations (validation included, as
 /// `hsam train` runs it), the update alone, and policy inference at the
 /// rollout batch size, for the paper-literal and the default computation.
-pub fn train(a: TrainBenchArgs) -> Result<()> {
+pub fn train(a: TrainBenchArgs, numerics: crate::numerics::Numerics) -> Result<()> {
     if a.iterations < 1 || a.threads < 1 {
         anyhow::bail!("--iterations and --threads must be at least 1");
     }
@@ -278,6 +287,7 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
         (None, false) => a.methods.clone(),
     };
     if !a.json {
+        println!("CPU kernels: --numerics {}\n", numerics.name());
         println!(
             "| device | method | variant | env-steps/s (whole loop) | rollout ms | update ms | validation ms | inference ms (batch) | update GFLOP/s (GFLOP) | 1024² GEMM GFLOP/s | update / GEMM |"
         );
@@ -295,7 +305,7 @@ pub fn train(a: TrainBenchArgs) -> Result<()> {
                 let policy = variant.policy(&exp.policy);
                 let r = time_training(&exp, start.as_ref(), policy, method, variant, device, &a)?;
                 if a.json {
-                    println!("{}", serde_json::to_string(&r)?);
+                    println!("{}", serde_json::to_string(&TrainRecord { numerics: numerics.name(), bench: &r })?);
                 } else {
                     println!(
                         "| {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.2} ({}) | {:.1} ({:.0}) | {:.1} | {:.0} % |",

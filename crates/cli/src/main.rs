@@ -6,6 +6,7 @@ mod campaign;
 mod eval_cmd;
 mod files;
 mod learn_bench;
+mod numerics;
 mod reproduce;
 mod settings;
 mod train_cmd;
@@ -25,6 +26,12 @@ use files::{Experiment, write_atomic};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// CPU kernels of libtorch and MKL: `portable` (default) runs their AVX2 kernels on every
+    /// x86-64 CPU with AVX2 and FMA, so learned results are the same floats on each; `native`
+    /// lets each library pick for this CPU (AVX-512 where it has it), and learned results then
+    /// differ between CPU models in their last digits.
+    #[arg(long, global = true, value_enum, env = numerics::MODE_VAR, value_name = "MODE")]
+    numerics: Option<numerics::Numerics>,
 }
 
 #[derive(Subcommand)]
@@ -164,13 +171,20 @@ pub extern "C" fn mkl_serv_intel_cpu_true() -> std::os::raw::c_int {
 fn main() -> ExitCode {
     keep_freed_memory();
     let cli = Cli::parse();
+    let numerics = match numerics::apply(cli.numerics) {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     let result = match cli.command {
         Command::Reproduce(a) => reproduce::reproduce(a),
         Command::Eval(a) => eval_cmd::eval(a),
         Command::Render(a) => render(a),
         Command::Bench(a) => match a.what {
             BenchWhat::Sim(s) => bench::sim(s),
-            BenchWhat::Train(s) => bench::train(s),
+            BenchWhat::Train(s) => bench::train(s, numerics),
             BenchWhat::Learn(s) => learn_bench::learn(s),
             BenchWhat::Workload(s) => bench::workload(s),
         },

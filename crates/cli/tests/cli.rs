@@ -748,6 +748,7 @@ fn smoke_bench_train_variants_and_profile() {
     assert!(gflop[3] < gflop[2], "update GFLOP per variant {gflop:?}");
     for r in &rows {
         assert_eq!((r["method"].as_str(), r["device"].as_str()), (Some("hyper-samarl"), Some("cpu")));
+        assert_eq!(r["numerics"].as_str(), Some(if avx2_fma() { "portable" } else { "native" }), "{r}");
         for k in ["env_steps_per_s", "update_ms", "rollout_ms", "infer_ms", "update_gflop", "update_gflop_per_s", "gemm_gflop_per_s"] {
             assert!(r[k].as_f64().unwrap() > 0.0, "{k}: {r}");
         }
@@ -755,6 +756,70 @@ fn smoke_bench_train_variants_and_profile() {
         for s in ["encoder", "diffusion", "backward", "optimizer", "validation (amortised)"] {
             assert!(stages.contains(&s), "{s} missing from {stages:?}");
         }
+    }
+}
+
+/// Whether this CPU can run `--numerics portable` (the default).
+fn avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// `--numerics portable` (the default) refuses a kernel variable set to
+/// another value, naming it; `native` runs with it; a bad mode is named.
+#[test]
+fn numerics_refuses_a_conflicting_kernel_variable() {
+    let run = |env: &[(&str, &str)], args: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_hsam"));
+        c.args(args).current_dir(root()).env_remove("HSAM_NUMERICS").env_remove("ATEN_CPU_CAPABILITY").env_remove("MKL_CBWR");
+        for (k, v) in env {
+            c.env(k, v);
+        }
+        c.output().expect("hsam runs")
+    };
+    let check = ["check-config", "configs/tiny.toml"];
+    let o = run(&[("MKL_CBWR", "COMPATIBLE")], &check);
+    let err = text(&o).1;
+    if avx2_fma() {
+        assert!(!o.status.success() && err.contains("MKL_CBWR=AVX2") && err.contains("MKL_CBWR=COMPATIBLE"), "{err}");
+        let o = run(&[("ATEN_CPU_CAPABILITY", "avx2"), ("MKL_CBWR", "AVX2")], &check);
+        assert!(o.status.success(), "{}", text(&o).1);
+    } else {
+        assert!(o.status.success() && err.contains("--numerics native"), "{err}");
+    }
+    // Native keeps the environment's variable, by flag or by HSAM_NUMERICS (how campaign children inherit it).
+    let o = run(&[("MKL_CBWR", "COMPATIBLE")], &["--numerics", "native", "check-config", "configs/tiny.toml"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let o = run(&[("MKL_CBWR", "COMPATIBLE"), ("HSAM_NUMERICS", "native")], &check);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let o = run(&[("HSAM_NUMERICS", "fast")], &check);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("fast") && err.contains("portable"), "{err}");
+}
+
+/// scripts/check-numerics with this build: a line per mode; on a CPU with
+/// AVX2 and no AVX-512 (the kind that made results/numerics) portable must
+/// give the reference episodes byte for byte.
+#[test]
+fn check_numerics_matches_the_reference_on_an_avx2_host() {
+    let o = Command::new("scripts/check-numerics")
+        .current_dir(root())
+        .env("HSAM_BIN", env!("CARGO_BIN_EXE_hsam"))
+        .env_remove("HSAM_NUMERICS")
+        .output()
+        .expect("scripts/check-numerics runs");
+    let (stdout, err) = text(&o);
+    assert!(matches!(o.status.code(), Some(0 | 1)), "{stdout}{err}");
+    assert!(stdout.lines().any(|l| l.starts_with("portable: ")) && stdout.lines().any(|l| l.starts_with("native: ")), "{stdout}");
+    #[cfg(target_arch = "x86_64")]
+    if avx2_fma() && !std::arch::is_x86_feature_detected!("avx512f") {
+        assert!(o.status.success() && stdout.contains("portable: the same 32 episodes"), "{stdout}{err}");
     }
 }
 
