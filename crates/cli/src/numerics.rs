@@ -12,7 +12,9 @@
 //! what both libraries choose anyway (measured: the same episodes byte for
 //! byte), so the shipped results, made on such a host, stay as they are.
 //! oneDNN is not pinned: fp32 never reaches it (measured: `ONEDNN_MAX_CPU_ISA`
-//! changes no episode); only the opt-in `precision = "bf16"` does.
+//! changes no episode); only the opt-in `precision = "bf16"` does. glibc's
+//! libm (the scalar `exp` inside libtorch's flash attention) picks its FMA
+//! variant on every CPU that portable accepts.
 //!
 //! The resolved mode is written to `HSAM_NUMERICS`, so the `hsam` children of
 //! `hsam campaign` run in their parent's mode.
