@@ -158,8 +158,8 @@ fn keep_freed_memory() {}
 /// packing copies at ≈ 48 % of a trainer's time. The executable exports this
 /// definition (crates/cli/build.rs), so the dynamic linker binds MKL's call to
 /// it ahead of MKL's own, as an `LD_PRELOAD` would; MKL then picks its AVX2
-/// (or AVX-512) kernels from CPUID as it does on Intel CPUs, where this
-/// changes nothing. Measured on that host (BENCHMARKS.md, "MKL on AMD
+/// (or, under `--numerics native`, AVX-512) kernels from CPUID as it does on
+/// Intel CPUs, where this changes nothing. Measured on that host (BENCHMARKS.md, "MKL on AMD
 /// CPUs"): a PPO train step −17 to −20 %, a learned-policy evaluation −7 %;
 /// results move in their last digits (another kernel's float rounding),
 /// as between any two CPU models.
