@@ -101,6 +101,10 @@ struct RenderArgs {
     /// Play a trained run's policy instead of --method (on its own config unless --config).
     #[arg(long, value_name = "DIR")]
     checkpoint: Option<PathBuf>,
+    /// Also write the recorded episode as JSON: the config, the POIs and every step's robot
+    /// positions, targets, pedestrian positions, visited POIs and discomfort flags.
+    #[arg(long, value_name = "FILE")]
+    trajectory: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -224,6 +228,10 @@ fn render(a: RenderArgs) -> Result<()> {
     write_atomic(&a.out, &gif)?;
     let svg_path = a.out.with_extension("svg");
     write_atomic(&svg_path, hsam_render::svg(&traj).as_bytes())?;
+    if let Some(path) = &a.trajectory {
+        let json = serde_json::to_vec(&traj).with_context(|| format!("{}: cannot serialise the trajectory", path.display()))?;
+        write_atomic(path, &json)?;
+    }
     println!(
         "{} on {} (scenario seed {seed}): {:?}, AS {:.0}, SS {:.1}, {:.1} s; wrote {} and {}",
         name,
@@ -235,6 +243,9 @@ fn render(a: RenderArgs) -> Result<()> {
         a.out.display(),
         svg_path.display()
     );
+    if let Some(path) = &a.trajectory {
+        println!("trajectory: {}", path.display());
+    }
     Ok(())
 }
 

@@ -180,12 +180,33 @@ fn render_plays_the_episode_eval_listed() {
 fn smoke_render_check_config_bench() {
     let dir = tempfile::tempdir().unwrap();
     let gif = dir.path().join("ep.gif");
-    let o = hsam(&["render", "--config", "configs/tiny.toml", "--method", "greedy-astar", "--size", "128", "--out", gif.to_str().unwrap()]);
+    let traj = dir.path().join("ep.json");
+    let o = hsam(&[
+        "render",
+        "--config",
+        "configs/tiny.toml",
+        "--method",
+        "greedy-astar",
+        "--size",
+        "128",
+        "--out",
+        gif.to_str().unwrap(),
+        "--trajectory",
+        traj.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o).1);
     let bytes = std::fs::read(&gif).unwrap();
     assert_eq!(&bytes[..6], b"GIF89a");
     let svg = std::fs::read_to_string(gif.with_extension("svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("polyline"));
+    // The trajectory file: one frame per step (and the start), the episode's end time in the last.
+    let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&traj).unwrap()).unwrap();
+    let frames = t["frames"].as_array().unwrap();
+    let (end, dt) = (frames.last().unwrap()["time"].as_f64().unwrap(), t["config"]["time_step"].as_f64().unwrap());
+    assert_eq!(frames.len(), (end / dt).round() as usize + 1);
+    assert!(text(&o).0.contains(&format!(", {end:.1} s;")), "{end}: {}", text(&o).0);
+    let robots = t["config"]["robots"]["count"].as_u64().unwrap() as usize;
+    assert!(frames.iter().all(|f| f["robots"].as_array().unwrap().len() == robots && f["targets"].as_array().unwrap().len() == robots));
 
     let o = hsam(&["check-config", "configs/tiny.toml", "configs/3r5h10p.toml"]);
     let (stdout, err) = text(&o);

@@ -331,6 +331,17 @@ pub fn svg(traj: &Trajectory) -> String {
         for hp in &last.humans {
             let _ = writeln!(s, r##"<circle cx="{}" cy="{}" r="{}" fill="#d23c32"/>"##, hp.x, hp.y, cfg.humans.radius);
         }
+        // Where the episode left each robot going: a dashed line to its target while that POI is unvisited.
+        for (i, (rp, t)) in last.robots.iter().zip(&last.targets).enumerate() {
+            let Some(&k) = t.as_ref().filter(|&&k| !last.visited[k]) else { continue };
+            let color = ROBOT_COLORS[i % ROBOT_COLORS.len()];
+            let tp = traj.pois[k];
+            let _ = writeln!(
+                s,
+                r#"<line x1="{}" y1="{}" x2="{}" y2="{}" stroke="{color}" stroke-width="0.08" stroke-dasharray="0.4 0.3" class="target"/>"#,
+                rp.x, rp.y, tp.x, tp.y
+            );
+        }
         for (i, rp) in last.robots.iter().enumerate() {
             let color = ROBOT_COLORS[i % ROBOT_COLORS.len()];
             let _ = writeln!(s, r#"<circle cx="{}" cy="{}" r="{}" fill="{color}"/>"#, rp.x, rp.y, cfg.robots.radius);
@@ -352,4 +363,69 @@ pub fn svg(traj: &Trajectory) -> String {
     );
     let _ = writeln!(s, "</svg>");
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hsam_sim::{Action, Controller, ControllerError, Env, SimConfig};
+
+    /// Gives every deciding robot the first unvisited POI no other robot holds, and never moves.
+    struct Parked;
+
+    impl Controller for Parked {
+        fn reset(&mut self, _: &Env, _: u64) -> Result<(), ControllerError> {
+            Ok(())
+        }
+        fn act(&mut self, env: &Env, a: &mut Action) -> Result<(), ControllerError> {
+            for i in env.needs_decision().collect::<Vec<_>>() {
+                let held: Vec<Option<usize>> = env.robots().iter().map(|r| r.target).chain(a.targets.iter().copied()).collect();
+                a.targets[i] = env.unvisited().find(|k| !held.contains(&Some(*k)));
+            }
+            a.velocities.iter_mut().for_each(|v| *v = DVec2::ZERO);
+            Ok(())
+        }
+    }
+
+    fn target_lines(svg: &str) -> Vec<[f64; 4]> {
+        svg.lines()
+            .filter(|l| l.contains(r#"class="target""#))
+            .map(|l| {
+                let attr = |name: &str| -> f64 {
+                    let start = l.find(&format!(r#"{name}=""#)).map(|i| i + name.len() + 2).unwrap_or(0);
+                    l[start..].split('"').next().and_then(|v| v.parse().ok()).unwrap_or(f64::NAN)
+                };
+                [attr("x1"), attr("y1"), attr("x2"), attr("y2")]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn svg_draws_each_robot_to_its_unvisited_target() {
+        let cfg: SimConfig = toml::from_str(
+            r#"
+            name = "parked"
+            time_limit = 3.0
+            robots = { count = 3 }
+            humans = { count = 2 }
+            pois = { count = 5 }
+            "#,
+        )
+        .unwrap();
+        let (_, mut traj) = hsam_eval::record_episode(&cfg, &mut Parked, 7).unwrap();
+        let last = traj.frames.last().unwrap().clone();
+        assert!(last.targets.iter().all(Option::is_some) && last.visited.iter().all(|v| !v), "{:?}", last.targets);
+        let lines = target_lines(&svg(&traj));
+        assert_eq!(lines.len(), 3);
+        for ((line, r), t) in lines.iter().zip(&last.robots).zip(&last.targets) {
+            let p = traj.pois[t.unwrap()];
+            assert_eq!(*line, [r.x, r.y, p.x, p.y]);
+        }
+        // A target visited by the last frame gets no line.
+        let k = last.targets[1].unwrap();
+        traj.frames.last_mut().unwrap().visited[k] = true;
+        let lines = target_lines(&svg(&traj));
+        assert_eq!(lines.len(), 2);
+        assert!(lines.iter().all(|l| [l[2], l[3]] != [traj.pois[k].x, traj.pois[k].y]));
+    }
 }
