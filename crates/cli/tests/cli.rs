@@ -207,6 +207,16 @@ fn smoke_render_check_config_bench() {
     assert!(text(&o).0.contains(&format!(", {end:.1} s;")), "{end}: {}", text(&o).0);
     let robots = t["config"]["robots"]["count"].as_u64().unwrap() as usize;
     assert!(frames.iter().all(|f| f["robots"].as_array().unwrap().len() == robots && f["targets"].as_array().unwrap().len() == robots));
+    // scripts/slow-robots reads it: one share per robot; every active step is slower than 100 m/s.
+    let slow = |below: &str| {
+        let o = Command::new("scripts/slow-robots").args([traj.to_str().unwrap(), "--below", below]).current_dir(root()).output().unwrap();
+        assert!(o.status.success(), "{}", text(&o).1);
+        let out = text(&o).0;
+        let last = out.lines().last().unwrap().rsplit(": ").next().unwrap().to_string();
+        last.split(' ').map(|v| v.parse::<f64>().unwrap()).collect::<Vec<f64>>()
+    };
+    assert_eq!(slow("100"), vec![1.0; robots]);
+    assert!(slow("0.3").iter().all(|s| (0.0..1.0).contains(s)));
 
     let o = hsam(&["check-config", "configs/tiny.toml", "configs/3r5h10p.toml"]);
     let (stdout, err) = text(&o);
