@@ -121,6 +121,13 @@ fn smoke_eval_writes_every_report() {
     assert!(std::fs::read_dir(&out).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().ends_with(".tmp")));
 }
 
+/// `hsam render` of greedy-astar on configs/tiny.toml with `args`.
+fn render_tiny(args: &[&str]) -> Output {
+    let mut all = vec!["render", "--config", "configs/tiny.toml", "--method", "greedy-astar"];
+    all.extend_from_slice(args);
+    hsam(&all)
+}
+
 /// `render --split S --index i` plays the scenario of row i of `eval --split S`'s
 /// episodes.csv (its seed column), on both splits, and the splits differ.
 #[test]
@@ -151,23 +158,7 @@ fn render_plays_the_episode_eval_listed() {
         let col = header.iter().position(|h| *h == "seed").unwrap();
         let row2: Vec<&str> = csv.lines().nth(3).unwrap().split(',').collect();
         let gif = dir.path().join(format!("{split}.gif"));
-        let o = hsam(&[
-            "render",
-            "--config",
-            "configs/tiny.toml",
-            "--method",
-            "greedy-astar",
-            "--seed",
-            "5",
-            "--split",
-            split,
-            "--index",
-            "2",
-            "--size",
-            "64",
-            "--out",
-            gif.to_str().unwrap(),
-        ]);
+        let o = render_tiny(&["--seed", "5", "--split", split, "--index", "2", "--size", "64", "--out", gif.to_str().unwrap()]);
         let (stdout, err) = text(&o);
         assert!(o.status.success(), "{err}");
         assert!(stdout.contains(&format!("(scenario seed {})", row2[col])), "{split}: {stdout} vs row {row2:?}");
@@ -181,19 +172,7 @@ fn smoke_render_check_config_bench() {
     let dir = tempfile::tempdir().unwrap();
     let gif = dir.path().join("ep.gif");
     let traj = dir.path().join("ep.json");
-    let o = hsam(&[
-        "render",
-        "--config",
-        "configs/tiny.toml",
-        "--method",
-        "greedy-astar",
-        "--size",
-        "128",
-        "--out",
-        gif.to_str().unwrap(),
-        "--trajectory",
-        traj.to_str().unwrap(),
-    ]);
+    let o = render_tiny(&["--size", "128", "--out", gif.to_str().unwrap(), "--trajectory", traj.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o).1);
     let bytes = std::fs::read(&gif).unwrap();
     assert_eq!(&bytes[..6], b"GIF89a");
