@@ -175,14 +175,19 @@ pub extern "C" fn mkl_serv_intel_cpu_true() -> std::os::raw::c_int {
 fn main() -> ExitCode {
     keep_freed_memory();
     let cli = Cli::parse();
-    let numerics = match numerics::apply(cli.numerics) {
-        Ok(n) => n,
+    let result = numerics::apply(cli.numerics).map_err(anyhow::Error::msg).and_then(|numerics| run(cli.command, numerics));
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::FAILURE;
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
         }
-    };
-    let result = match cli.command {
+    }
+}
+
+/// Runs one subcommand (after [`numerics::apply`]).
+fn run(command: Command, numerics: numerics::Numerics) -> Result<()> {
+    match command {
         Command::Reproduce(a) => reproduce::reproduce(a),
         Command::Eval(a) => eval_cmd::eval(a),
         Command::Render(a) => render(a),
@@ -197,13 +202,6 @@ fn main() -> ExitCode {
         Command::Plot(a) => train_cmd::plot(a),
         Command::Export(a) => train_cmd::export(a),
         Command::Campaign(a) => campaign::campaign(a),
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
     }
 }
 
