@@ -34,11 +34,14 @@ pub struct EvalArgs {
     /// choosing hyper-parameters; never choose them on test scenarios).
     #[arg(long, value_enum, default_value = "test")]
     split: SplitArg,
-    /// Also evaluate each Hyper-SAMARL / RTA-SAMARL checkpoint with a part
-    /// removed at inference (`hypergraph`: G* zeroed, the heads read X_ST
-    /// alone) and print the drop in AS and SS.
+    /// Also evaluate each checkpoint with a part removed at inference and
+    /// print the change in AS and SS: `hypergraph` (Hyper-SAMARL,
+    /// RTA-SAMARL): G* zeroed, the heads read X_ST alone; `identity` (not in
+    /// the paper): robot identities relabelled, robot i reading as robot
+    /// i + 1 (the last as robot 0), which moves any role a policy keyed to
+    /// an identity onto another robot. Repeatable.
     #[arg(long, value_enum)]
-    ablate: Option<Ablation>,
+    ablate: Vec<Ablation>,
     /// Also evaluate each checkpoint with its velocities from ORCA (not in
     /// the paper): `shield` takes the policy's velocity as ORCA's preferred
     /// velocity; `orca` drives straight to the policy's targets with ORCA,
@@ -76,9 +79,20 @@ impl From<SplitArg> for Split {
     }
 }
 
+/// `--ablate`: a part of a trained network removed at inference.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-enum Ablation {
+pub enum Ablation {
     Hypergraph,
+    Identity,
+}
+
+impl From<Ablation> for hsam_policy::Ablation {
+    fn from(a: Ablation) -> Self {
+        match a {
+            Ablation::Hypergraph => hsam_policy::Ablation::Hypergraph,
+            Ablation::Identity => hsam_policy::Ablation::Identity,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -96,13 +110,14 @@ enum LocalArg {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Variant {
     AsTrained,
-    NoHypergraph,
+    Ablated(Ablation),
     Local(LocalArg),
 }
 
 /// Row-key suffixes of the variants, and what the table label adds.
-const VARIANTS: [(Variant, &str, &str); 5] = [
-    (Variant::NoHypergraph, " (no G*)", " without G*"),
+const VARIANTS: [(Variant, &str, &str); 6] = [
+    (Variant::Ablated(Ablation::Hypergraph), " (no G*)", " without G*"),
+    (Variant::Ablated(Ablation::Identity), " (relabelled)", " with robot identities relabelled"),
     (Variant::Local(LocalArg::Shield), " (ORCA shield)", " + ORCA shield"),
     (Variant::Local(LocalArg::Orca), " (ORCA local)", ", ORCA local planner"),
     (Variant::Local(LocalArg::Head), " (no shield)", ", local head without a shield"),
@@ -269,8 +284,11 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let seeds = scenario_seeds(split, a.scenarios.seed, a.scenarios.episodes);
     let variants = |p: &hsam_train::LoadedPolicy| {
         let mut v = vec![Variant::AsTrained];
-        if a.ablate == Some(Ablation::Hypergraph) && p.meta.state.method != hsam_policy::LearnedMethod::MlpSamarl {
-            v.push(Variant::NoHypergraph);
+        for &ablation in &a.ablate {
+            let applies = ablation != Ablation::Hypergraph || p.meta.state.method != hsam_policy::LearnedMethod::MlpSamarl;
+            if applies && !v.contains(&Variant::Ablated(ablation)) {
+                v.push(Variant::Ablated(ablation));
+            }
         }
         for &l in &a.local {
             if !v.contains(&Variant::Local(l)) {
@@ -288,17 +306,20 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         }
         for (p, key) in policies.iter_mut().zip(&learned_keys) {
             for variant in variants(p) {
-                p.net.ablate_hypergraph = variant == Variant::NoHypergraph;
+                p.net.ablation = match variant {
+                    Variant::Ablated(ablation) => Some(ablation.into()),
+                    Variant::AsTrained | Variant::Local(_) => None,
+                };
                 p.local = match variant {
                     Variant::Local(LocalArg::Shield) => hsam_train::Local::Shield(exp.baselines.orca.clone()),
                     Variant::Local(LocalArg::Orca) => hsam_train::Local::Orca(exp.baselines.orca.clone()),
                     Variant::Local(LocalArg::Head) => hsam_train::Local::Policy,
                     Variant::Local(LocalArg::StopIdle) => hsam_train::Local::StopIdle,
-                    Variant::AsTrained | Variant::NoHypergraph => p.meta.train.local(),
+                    Variant::AsTrained | Variant::Ablated(_) => p.meta.train.local(),
                 };
                 rows.play(&format!("{key}{}", variant.suffix()), exp, Player::Learned(&*p), &seeds, &pool, &bar)?;
             }
-            p.net.ablate_hypergraph = false;
+            p.net.ablation = None;
             p.local = p.meta.train.local();
         }
     }

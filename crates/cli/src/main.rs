@@ -14,7 +14,7 @@ mod train_cmd;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use hsam_baselines::Method;
 use hsam_eval::{Split, scenario_seed};
@@ -105,6 +105,9 @@ struct RenderArgs {
     /// positions, targets, pedestrian positions, visited POIs and discomfort flags.
     #[arg(long, value_name = "FILE")]
     trajectory: Option<PathBuf>,
+    /// Play the checkpoint with a part removed at inference, as `hsam eval --ablate` does.
+    #[arg(long, value_enum, requires = "checkpoint")]
+    ablate: Option<eval_cmd::Ablation>,
 }
 
 #[derive(Args)]
@@ -206,7 +209,13 @@ fn run(command: Command, numerics: numerics::Numerics) -> Result<()> {
 }
 
 fn render(a: RenderArgs) -> Result<()> {
-    let policy = a.checkpoint.as_deref().map(files::load_policy).transpose()?;
+    let mut policy = a.checkpoint.as_deref().map(files::load_policy).transpose()?;
+    if let (Some(p), Some(ablation)) = (&mut policy, a.ablate) {
+        if ablation == eval_cmd::Ablation::Hypergraph && p.meta.state.method == hsam_policy::LearnedMethod::MlpSamarl {
+            bail!("--ablate hypergraph: the checkpoint's method, mlp-samarl, has no hypergraph (only hyper-samarl and rta-samarl)");
+        }
+        p.net.ablation = Some(ablation.into());
+    }
     let exp = match (&a.config, &policy) {
         (Some(p), _) => Experiment::load(p)?,
         (None, Some(p)) => Experiment::of_checkpoint(&p.meta),

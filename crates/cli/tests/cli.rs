@@ -585,6 +585,8 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
         r,
         "--ablate",
         "hypergraph",
+        "--ablate",
+        "identity",
         "--local",
         "shield",
         "--local",
@@ -596,13 +598,21 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     ]);
     let (stdout, err) = text(&o);
     assert!(o.status.success(), "{err}");
-    for row in ["| Hyper-SAMARL |", "| Hyper-SAMARL without G* |", "| Hyper-SAMARL + ORCA shield |", "| Hyper-SAMARL, ORCA local planner |"]
-    {
+    for row in [
+        "| Hyper-SAMARL |",
+        "| Hyper-SAMARL without G* |",
+        "| Hyper-SAMARL with robot identities relabelled |",
+        "| Hyper-SAMARL + ORCA shield |",
+        "| Hyper-SAMARL, ORCA local planner |",
+    ] {
         assert!(stdout.contains(row), "{row} missing:\n{stdout}");
     }
-    for change in
-        ["hyper-samarl without G* changes AS", "hyper-samarl + ORCA shield changes AS", "hyper-samarl, ORCA local planner changes AS"]
-    {
+    for change in [
+        "hyper-samarl without G* changes AS",
+        "hyper-samarl with robot identities relabelled changes AS",
+        "hyper-samarl + ORCA shield changes AS",
+        "hyper-samarl, ORCA local planner changes AS",
+    ] {
         assert!(stdout.contains(&format!("On tiny: {change}")), "{change} missing:\n{stdout}");
     }
     assert!(stdout.contains("validation split"), "{stdout}");
@@ -636,6 +646,11 @@ fn smoke_imitation_ablation_validation_and_learning_benchmark() {
     assert!(meta.contains("\"env_steps\": 0") && meta.contains("\"demonstrator\": \"greedy-orca\""), "{meta}");
     let o = hsam(&["eval", "--quiet", "--checkpoint", cl, "--split", "validation", "--episodes", "2"]);
     assert!(o.status.success(), "{}", text(&o).1);
+    // An MLP-SAMARL checkpoint has no hypergraph to remove: refused by name, before any episode.
+    let gif = dir.path().join("ablated.gif");
+    let o = hsam(&["render", "--checkpoint", cl, "--ablate", "hypergraph", "--out", gif.to_str().unwrap()]);
+    let err = text(&o).1;
+    assert!(!o.status.success() && err.contains("mlp-samarl, has no hypergraph") && !gif.exists(), "{err}");
     let o = hsam(&["train", "--quiet", "--config", c, "--method", "mlp-samarl", "--steps", "0", "--out", r]);
     let err = text(&o).1;
     assert!(!o.status.success() && err.contains("0 only with --init imitate:METHOD"), "{err}");

@@ -102,6 +102,11 @@ pub struct PolicyConfig {
     /// field; `target` turns them to the robot's target, see [`Axes`]).
     #[serde(default)]
     pub axes: Axes,
+    /// What the actor reads of each robot's index (default `one-hot`, every
+    /// checkpoint before this field; `hidden` makes the robots
+    /// interchangeable to the actor, see [`RobotIdentity`]).
+    #[serde(default)]
+    pub robot_identity: RobotIdentity,
     /// How POI tokens enter the encoder (default `history`, the paper as written; `static` is faster).
     #[serde(default)]
     pub poi_tokens: PoiTokens,
@@ -115,6 +120,22 @@ pub struct PolicyConfig {
     pub hypergraph: HypergraphConfig,
     #[serde(default)]
     pub diffusion: DiffusionConfig,
+}
+
+/// What the actor reads of the robots' indices (ours: the paper's robot
+/// features do not say). The critics read the index either way.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RobotIdentity {
+    /// Every robot row carries its robot's one-hot index, so one shared
+    /// network can give each robot its own role.
+    #[default]
+    OneHot,
+    /// The one-hot columns read as zeros: the actor tells robots apart only
+    /// by what they observe, so it cannot learn a role per index — such as
+    /// one robot that dawdles (checkpoints/5r10h20p/hyper-samarl's robot 0,
+    /// README).
+    Hidden,
 }
 
 /// How POI tokens enter the spatial-temporal encoder.
@@ -336,6 +357,7 @@ impl Default for PolicyConfig {
             local_mean: LocalMean::default(),
             local_features: LocalFeatures::default(),
             axes: Axes::default(),
+            robot_identity: RobotIdentity::default(),
             poi_tokens: PoiTokens::default(),
             precision: Precision::default(),
             entity_slots: EntitySlots::default(),

@@ -241,6 +241,22 @@ pub fn scale(batch: &ObsBatch, s: &InputScales, kind: LocalFeatures, axes: Axes)
     Scaled { robots, humans, pois, local, turn }
 }
 
+/// Scaled robot rows `robots` (`[B, H, R, robot_width]`, see [`scale`])
+/// with every row's one-hot identity (its last `capacity` columns) moved to
+/// the next robot's: robot i reads as robot i + 1, the last as robot 0
+/// ([`crate::Ablation::Identity`]).
+pub fn relabel_robots(robots: &Tensor, capacity: i64) -> Tensor {
+    let w = robots.size()[3];
+    Tensor::cat(&[robots.narrow(-1, 0, w - capacity), robots.narrow(-1, w - capacity, capacity).roll([1], [-1])], -1)
+}
+
+/// Scaled robot rows `robots` (as in [`relabel_robots`]) with their one-hot
+/// identities (the last `capacity` columns) zeroed ([`crate::RobotIdentity::Hidden`]).
+pub fn hide_identities(robots: &Tensor, capacity: i64) -> Tensor {
+    let w = robots.size()[3];
+    Tensor::cat(&[robots.narrow(-1, 0, w - capacity), robots.narrow(-1, w - capacity, capacity).zeros_like()], -1)
+}
+
 /// Per-column factors of a critic input (global state, the robot one-hot,
 /// the robot's view): positions, targets, offsets and distances ÷ far,
 /// velocities ÷ speed, flags × 1.
@@ -271,6 +287,37 @@ mod tests {
     use tch::Device;
 
     use super::*;
+
+    /// Three robots: each row's identity moves one robot on (the last to
+    /// robot 0), every other column stays.
+    #[test]
+    fn relabelling_moves_each_identity_to_the_next_robot() {
+        let cfg: SimConfig =
+            toml::from_str("name = \"t\"\ntime_limit = 30.0\nrobots = { count = 3 }\nhumans = { count = 1 }\npois = { count = 2 }\nobservation = { history = 2 }\n")
+                .unwrap();
+        let layout = ObsLayout::new(&cfg);
+        let width = layout.robot_features();
+        let mut o = Observation::new(&layout);
+        o.robot_mask.fill(true);
+        for frame in 0..2 {
+            for slot in 0..3 {
+                let row = &mut o.robots[(frame * 3 + slot) * width..(frame * 3 + slot + 1) * width];
+                row[0] = slot as f32 + 1.0;
+                row[4] = 0.3;
+                // The observing robot is robot 1: slot 0 is itself, then robots 0 and 2.
+                row[8 + [1, 0, 2][slot]] = 1.0;
+            }
+        }
+        let batch = ObsBatch::new(&[&o], &layout, Device::Cpu);
+        let x = scale(&batch, &InputScales::new(&cfg), LocalFeatures::Nearest, Axes::World);
+        let moved = relabel_robots(&x.robots, 3);
+        let w = robot_width(&layout);
+        assert_eq!(moved.size(), x.robots.size());
+        let before = x.robots.narrow(-1, 0, w - 3);
+        assert!(moved.narrow(-1, 0, w - 3).equal(&before), "the features before the identity stay");
+        let ids: Vec<f32> = moved.narrow(-1, w - 3, 3).select(1, 1).reshape([-1]).try_into().unwrap();
+        assert_eq!(ids, [0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0], "robot 1 reads as 2, robot 0 as 1, robot 2 as 0");
+    }
 
     /// One robot alone with two pedestrians: A 2 m away walking away from
     /// it, B 4 m away walking straight at it at 1.5 m/s.

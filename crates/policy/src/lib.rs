@@ -21,8 +21,8 @@ pub mod profile;
 pub use batch::{ObsBatch, Packed};
 pub use config::{
     Axes, DiffusionConfig, DiffusionGradient, EntitySlots, HypergraphConfig, LearnedMethod, LocalFeatures, LocalMean, PoiTokens,
-    PolicyConfig, PolicyConfigError, Precision,
+    PolicyConfig, PolicyConfigError, Precision, RobotIdentity,
 };
 pub use features::InputScales;
-pub use model::{ActorCritic, ActorOutput, Diagnostics, PACK_MIN_ROWS, TrainOutput, critic_input_into, critic_input_len};
+pub use model::{Ablation, ActorCritic, ActorOutput, Diagnostics, PACK_MIN_ROWS, TrainOutput, critic_input_into, critic_input_len};
 pub use profile::Laps;

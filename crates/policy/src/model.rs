@@ -21,7 +21,7 @@ use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use crate::batch::{ObsBatch, Packed};
-use crate::config::{Axes, EntitySlots, LearnedMethod, LocalFeatures, LocalMean, PolicyConfig};
+use crate::config::{Axes, EntitySlots, LearnedMethod, LocalFeatures, LocalMean, PolicyConfig, RobotIdentity};
 use crate::diffusion::Diffusion;
 use crate::encoder::{SpatialTemporal, counted_linear, linear};
 use crate::features::{self, HUMAN_WIDTH, InputScales, POI_WIDTH};
@@ -173,13 +173,27 @@ pub struct ActorCritic {
     local_mean: LocalMean,
     local_features: LocalFeatures,
     axes: Axes,
+    robot_identity: RobotIdentity,
     critic_scale: Tensor,
     critic_norm: nn::LayerNorm,
     macro_critic: Mlp,
     local_critic: Mlp,
     entity_slots: EntitySlots,
-    /// Inference-time ablation: G* zeroed, the heads read X_ST alone.
-    pub ablate_hypergraph: bool,
+    /// A part removed at inference (`None`: the network as trained).
+    pub ablation: Option<Ablation>,
+}
+
+/// What an inference-time ablation removes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Ablation {
+    /// G* zeroed: the heads read X_ST alone (Hyper-SAMARL, RTA-SAMARL).
+    Hypergraph,
+    /// Robot identities relabelled: every robot row's one-hot identity
+    /// moved to the next robot's (robot i reads as robot i + 1, the last as
+    /// robot 0). A policy whose robots are interchangeable is unchanged
+    /// by it up to the batch's float rounding; one that learned a role per
+    /// identity (e.g. one robot that dawdles) moves that role to another robot.
+    Identity,
 }
 
 /// The local head's output `h` `[B, 2]` as a mean velocity `[B, 2]` (m/s), see [`LocalMean`].
@@ -238,12 +252,13 @@ impl ActorCritic {
             local_mean: cfg.local_mean,
             local_features: cfg.local_features,
             axes: cfg.axes,
+            robot_identity: cfg.robot_identity,
             critic_scale,
             critic_norm,
             macro_critic,
             local_critic,
             entity_slots: cfg.entity_slots,
-            ablate_hypergraph: false,
+            ablation: None,
         }
     }
 
@@ -266,7 +281,7 @@ impl ActorCritic {
                 laps.lap("diffusion");
                 // G* carries the diffused context, LayerNorm'd onto X_ST's scale; X_ST keeps
                 // each vertex's own features. Their mean keeps the heads' inputs at unit variance.
-                let both = if self.ablate_hypergraph {
+                let both = if self.ablation == Some(Ablation::Hypergraph) {
                     x_st * 0.5
                 } else {
                     (g_norm.forward(&out.g) * valid.unsqueeze(-1).to_kind(Kind::Float) + &x_st) * 0.5
@@ -281,10 +296,24 @@ impl ActorCritic {
         }
     }
 
+    /// `batch` rescaled ([`features::scale`]), its identities zeroed under
+    /// [`RobotIdentity::Hidden`] and relabelled under [`Ablation::Identity`].
+    fn scale(&self, batch: &ObsBatch) -> features::Scaled {
+        let mut x = features::scale(batch, &self.scales, self.local_features, self.axes);
+        let capacity = self.layout.robot_capacity as i64;
+        if self.robot_identity == RobotIdentity::Hidden {
+            x.robots = features::hide_identities(&x.robots, capacity);
+        }
+        if self.ablation == Some(Ablation::Identity) {
+            x.robots = features::relabel_robots(&x.robots, capacity);
+        }
+        x
+    }
+
     /// The inputs of the two actor heads, `[B, P, 2d]` and `[B, d +
     /// local features]`, and the scaled batch they came from (diagnostics).
     fn head_inputs(&self, batch: &ObsBatch) -> (Tensor, Tensor, features::Scaled) {
-        let x = features::scale(batch, &self.scales, self.local_features, self.axes);
+        let x = self.scale(batch);
         let f = self.features(batch, &x, &mut Laps::default());
         (Self::macro_input(&f.ego, &f.pois), Self::local_input(&f.ego, &x.local), x)
     }
@@ -339,7 +368,7 @@ impl ActorCritic {
 
     /// The actor for a batch of robot observations.
     pub fn actor(&self, batch: &ObsBatch) -> ActorOutput {
-        let x = features::scale(batch, &self.scales, self.local_features, self.axes);
+        let x = self.scale(batch);
         let f = self.features(batch, &x, &mut Laps::default());
         self.outputs(&f.ego, &f.pois, &x.local, x.turn.as_ref(), &batch.action_mask, f.iterations)
     }
@@ -361,7 +390,7 @@ impl ActorCritic {
     fn packed_features(&self, packed: &Packed, laps: &mut Laps) -> PackedFeatures {
         let (mut ego, mut pois, mut local, mut turn, mut mask, mut iterations) = (vec![], vec![], vec![], vec![], vec![], 0);
         for batch in &packed.groups {
-            let x = features::scale(batch, &self.scales, self.local_features, self.axes);
+            let x = self.scale(batch);
             laps.lap("batch building");
             let f = self.features(batch, &x, laps);
             ego.push(f.ego);
@@ -677,6 +706,36 @@ mod tests {
             let idx = Tensor::from_slice(&legal).nonzero().squeeze_dim(-1);
             let dm = (a.macro_logits.index_select(1, &idx) - b.macro_logits.index_select(1, &idx)).abs().max().double_value(&[]);
             assert!(dl < 1e-5 && dm < 1e-5, "{method:?} {poi_tokens:?}: {dl} {dm}");
+        }
+    }
+
+    /// Relabelling the robots moves a fresh network's outputs (it reads the
+    /// one-hot index) and leaves one with hidden identities exactly as it was.
+    #[test]
+    fn hidden_identities_make_the_robots_interchangeable() {
+        let cfg = config(3, 3, 3, 3);
+        let layout = ObsLayout::new(&cfg);
+        let obs = observations(&cfg, 4);
+        let batch = ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &layout, Device::Cpu);
+        for method in LearnedMethod::ALL {
+            for robot_identity in [RobotIdentity::OneHot, RobotIdentity::Hidden] {
+                let policy = PolicyConfig { robot_identity, ..PolicyConfig::default() };
+                let (_vs, mut m) = crate::init::seeded(0, || {
+                    let vs = VarStore::new(Device::Cpu);
+                    let m = ActorCritic::new(&vs.root(), method, &policy, &layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
+                    (vs, m)
+                });
+                let a = m.actor(&batch);
+                m.ablation = Some(Ablation::Identity);
+                let b = m.actor(&batch);
+                let illegal = a.macro_logits.le(MASKED_LOGIT / 2.0);
+                let moved = (&a.local_mean - &b.local_mean).abs().max().double_value(&[])
+                    + (&a.macro_logits - &b.macro_logits).abs().masked_fill(&illegal, 0.0).max().double_value(&[]);
+                match robot_identity {
+                    RobotIdentity::OneHot => assert!(moved > 1e-6, "{method:?}: relabelling changed nothing ({moved})"),
+                    RobotIdentity::Hidden => assert_eq!(moved, 0.0, "{method:?}: hidden identities still read"),
+                }
+            }
         }
     }
 

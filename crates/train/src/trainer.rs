@@ -545,7 +545,7 @@ impl LoadedPolicy {
             (vs, net)
         });
         vs.copy(&self.vs)?;
-        net.ablate_hypergraph = self.net.ablate_hypergraph;
+        net.ablation = self.net.ablation;
         Ok(Self { vs, net, meta: self.meta.clone(), local: self.local.clone() })
     }
 }
