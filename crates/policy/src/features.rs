@@ -288,13 +288,19 @@ mod tests {
 
     use super::*;
 
+    /// A config of `robots` robots, `humans` pedestrians, two POIs and `history` frames.
+    fn config(robots: usize, humans: usize, history: usize) -> SimConfig {
+        let text = format!(
+            "name = \"t\"\ntime_limit = 30.0\nrobots = {{ count = {robots} }}\nhumans = {{ count = {humans} }}\npois = {{ count = 2 }}\nobservation = {{ history = {history} }}\n"
+        );
+        toml::from_str(&text).unwrap()
+    }
+
     /// Three robots: each row's identity moves one robot on (the last to
     /// robot 0), every other column stays.
     #[test]
     fn relabelling_moves_each_identity_to_the_next_robot() {
-        let cfg: SimConfig =
-            toml::from_str("name = \"t\"\ntime_limit = 30.0\nrobots = { count = 3 }\nhumans = { count = 1 }\npois = { count = 2 }\nobservation = { history = 2 }\n")
-                .unwrap();
+        let cfg = config(3, 1, 2);
         let layout = ObsLayout::new(&cfg);
         let width = layout.robot_features();
         let mut o = Observation::new(&layout);
@@ -323,9 +329,7 @@ mod tests {
     /// it, B 4 m away walking straight at it at 1.5 m/s.
     #[test]
     fn threat_is_the_pedestrian_on_a_collision_course_not_the_nearest() {
-        let cfg: SimConfig =
-            toml::from_str("name = \"t\"\ntime_limit = 30.0\nrobots = { count = 2 }\nhumans = { count = 2 }\npois = { count = 2 }\nobservation = { history = 1 }\n")
-                .unwrap();
+        let cfg = config(2, 2, 1);
         let layout = ObsLayout::new(&cfg);
         let mut o = Observation::new(&layout);
         o.robots[4] = 0.3;

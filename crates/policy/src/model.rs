@@ -634,10 +634,14 @@ mod tests {
     }
 
     fn net(method: LearnedMethod, layout: &ObsLayout) -> (VarStore, ActorCritic) {
+        net_with(method, &PolicyConfig::default(), layout)
+    }
+
+    /// A fresh `method` network of `policy`, from libtorch's generator seeded with 0.
+    fn net_with(method: LearnedMethod, policy: &PolicyConfig, layout: &ObsLayout) -> (VarStore, ActorCritic) {
         crate::init::seeded(0, || {
             let vs = VarStore::new(Device::Cpu);
-            let m =
-                ActorCritic::new(&vs.root(), method, &PolicyConfig::default(), layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
+            let m = ActorCritic::new(&vs.root(), method, policy, layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
             (vs, m)
         })
     }
@@ -693,12 +697,7 @@ mod tests {
             (LearnedMethod::HyperSamarl, PoiTokens::History),
             (LearnedMethod::RtaSamarl, PoiTokens::Static),
         ] {
-            let policy = PolicyConfig { poi_tokens, ..PolicyConfig::default() };
-            let (_vs, m) = crate::init::seeded(0, || {
-                let vs = VarStore::new(Device::Cpu);
-                let m = ActorCritic::new(&vs.root(), method, &policy, &layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
-                (vs, m)
-            });
+            let (_vs, m) = net_with(method, &PolicyConfig { poi_tokens, ..PolicyConfig::default() }, &layout);
             let a = m.actor(&ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &layout, Device::Cpu));
             let b = m.actor(&ObsBatch::new(&noisy.iter().collect::<Vec<_>>(), &layout, Device::Cpu));
             let dl = (&a.local_mean - &b.local_mean).abs().max().double_value(&[]);
@@ -719,12 +718,7 @@ mod tests {
         let batch = ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &layout, Device::Cpu);
         for method in LearnedMethod::ALL {
             for robot_identity in [RobotIdentity::OneHot, RobotIdentity::Hidden] {
-                let policy = PolicyConfig { robot_identity, ..PolicyConfig::default() };
-                let (_vs, mut m) = crate::init::seeded(0, || {
-                    let vs = VarStore::new(Device::Cpu);
-                    let m = ActorCritic::new(&vs.root(), method, &policy, &layout, InputScales { near: 10.0, far: 25.0, speed: 1.0 });
-                    (vs, m)
-                });
+                let (_vs, mut m) = net_with(method, &PolicyConfig { robot_identity, ..PolicyConfig::default() }, &layout);
                 let a = m.actor(&batch);
                 m.ablation = Some(Ablation::Identity);
                 let b = m.actor(&batch);
