@@ -86,6 +86,13 @@ pub enum Ablation {
     Identity,
 }
 
+impl Ablation {
+    /// Whether a `method` network has the part: MLP-SAMARL has no hypergraph.
+    pub fn applies_to(self, method: hsam_policy::LearnedMethod) -> bool {
+        self != Ablation::Hypergraph || method != hsam_policy::LearnedMethod::MlpSamarl
+    }
+}
+
 impl From<Ablation> for hsam_policy::Ablation {
     fn from(a: Ablation) -> Self {
         match a {
@@ -285,8 +292,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let variants = |p: &hsam_train::LoadedPolicy| {
         let mut v = vec![Variant::AsTrained];
         for &ablation in &a.ablate {
-            let applies = ablation != Ablation::Hypergraph || p.meta.state.method != hsam_policy::LearnedMethod::MlpSamarl;
-            if applies && !v.contains(&Variant::Ablated(ablation)) {
+            if ablation.applies_to(p.meta.state.method) && !v.contains(&Variant::Ablated(ablation)) {
                 v.push(Variant::Ablated(ablation));
             }
         }

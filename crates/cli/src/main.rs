@@ -211,7 +211,7 @@ fn run(command: Command, numerics: numerics::Numerics) -> Result<()> {
 fn render(a: RenderArgs) -> Result<()> {
     let mut policy = a.checkpoint.as_deref().map(files::load_policy).transpose()?;
     if let (Some(p), Some(ablation)) = (&mut policy, a.ablate) {
-        if ablation == eval_cmd::Ablation::Hypergraph && p.meta.state.method == hsam_policy::LearnedMethod::MlpSamarl {
+        if !ablation.applies_to(p.meta.state.method) {
             bail!("--ablate hypergraph: the checkpoint's method, mlp-samarl, has no hypergraph (only hyper-samarl and rta-samarl)");
         }
         p.net.ablation = Some(ablation.into());

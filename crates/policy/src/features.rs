@@ -246,15 +246,19 @@ pub fn scale(batch: &ObsBatch, s: &InputScales, kind: LocalFeatures, axes: Axes)
 /// the next robot's: robot i reads as robot i + 1, the last as robot 0
 /// ([`crate::Ablation::Identity`]).
 pub fn relabel_robots(robots: &Tensor, capacity: i64) -> Tensor {
+    map_identities(robots, capacity, |ids| ids.roll([1], [-1]))
+}
+
+/// `robots` with its last `capacity` columns (the one-hot identities) replaced by `f` of them.
+fn map_identities(robots: &Tensor, capacity: i64, f: impl Fn(&Tensor) -> Tensor) -> Tensor {
     let w = robots.size()[3];
-    Tensor::cat(&[robots.narrow(-1, 0, w - capacity), robots.narrow(-1, w - capacity, capacity).roll([1], [-1])], -1)
+    Tensor::cat(&[robots.narrow(-1, 0, w - capacity), f(&robots.narrow(-1, w - capacity, capacity))], -1)
 }
 
 /// Scaled robot rows `robots` (as in [`relabel_robots`]) with their one-hot
 /// identities (the last `capacity` columns) zeroed ([`crate::RobotIdentity::Hidden`]).
 pub fn hide_identities(robots: &Tensor, capacity: i64) -> Tensor {
-    let w = robots.size()[3];
-    Tensor::cat(&[robots.narrow(-1, 0, w - capacity), robots.narrow(-1, w - capacity, capacity).zeros_like()], -1)
+    map_identities(robots, capacity, Tensor::zeros_like)
 }
 
 /// Per-column factors of a critic input (global state, the robot one-hot,
