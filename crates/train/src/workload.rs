@@ -44,8 +44,7 @@ impl Block {
         // three `select`s would each scatter into a zero-filled gradient of the whole qkv.
         let qkv = self.qkv.forward(x).view([b, t, 3, HEADS, DIM / HEADS]).permute([2, 0, 3, 1, 4]).unbind(0);
         let (q, k, v) = (&qkv[0], &qkv[1], &qkv[2]);
-        let a =
-            Tensor::scaled_dot_product_attention(q, k, v, None::<Tensor>, 0.0, false, None, false).transpose(1, 2).reshape([b, t, DIM]);
+        let a = Tensor::scaled_dot_product_attention(q, k, v, None::<Tensor>, 0.0, false, None, false).transpose(1, 2).reshape([b, t, DIM]);
         let x = self.norm1.forward(&(x + self.out.forward(&a)));
         self.norm2.forward(&(&x + self.ff2.forward(&self.ff1.forward(&x).relu())))
     }
