@@ -210,6 +210,14 @@ fn smoke_render_check_config_bench() {
         assert!(v[k].as_f64().unwrap() > 0.0, "{k}");
     }
     assert_eq!(v["config"], "tiny");
+
+    let o = hsam(&["bench", "workload", "--iters", "1", "--threads", "1", "--json"]);
+    let (stdout, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    for k in ["train_b256_ms", "train_b1024_ms", "infer_b1_ms", "infer_b16_ms"] {
+        assert!(v[k].as_f64().unwrap() > 0.0, "{k}: {v}");
+    }
 }
 
 /// The `.toml` files under `dir`, recursively, sorted, as paths relative to the repository root.
