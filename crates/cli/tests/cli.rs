@@ -196,6 +196,26 @@ fn smoke_render_check_config_bench() {
     };
     assert_eq!(slow("100"), vec![1.0; robots]);
     assert!(slow("0.3").iter().all(|s| (0.0..1.0).contains(s)));
+    // Its route lines, on a zig-zag to a POI at (4, 0) visited at the fourth step: driven 4√2 for a
+    // straight 4; headings +45°, −26.57° and +45° (the last step starts √2 < 2 m from the POI).
+    let zigzag = dir.path().join("zigzag.json");
+    let frame = |t: f64, x: f64, y: f64, visited: bool| serde_json::json!({"time": t, "robots": [[x, y]], "targets": [0], "visited": [visited]});
+    let frames: Vec<_> = [(0.0, 0.0), (1.0, 1.0), (2.0, 0.0), (3.0, 1.0), (4.0, 0.0)]
+        .iter()
+        .enumerate()
+        .map(|(k, &(x, y))| frame(k as f64, x, y, k == 4))
+        .collect();
+    let doc = serde_json::json!({"config": {"time_step": 1.0}, "pois": [[4.0, 0.0]], "frames": frames});
+    std::fs::write(&zigzag, doc.to_string()).unwrap();
+    let o = Command::new("scripts/slow-robots").arg(&zigzag).current_dir(root()).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o).1);
+    let out = text(&o).0;
+    let value = |prefix: &str| -> f64 {
+        let line = out.lines().find(|l| l.starts_with(prefix)).unwrap_or_else(|| panic!("no {prefix:?} line in {out}"));
+        line.rsplit(": ").next().unwrap().parse().unwrap()
+    };
+    assert_eq!(value("heading offset"), 21.1, "{out}");
+    assert_eq!(value("straight / driven"), 0.707, "{out}");
 
     let o = hsam(&["check-config", "configs/tiny.toml", "configs/3r5h10p.toml"]);
     let (stdout, err) = text(&o);
