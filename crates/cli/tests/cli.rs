@@ -199,7 +199,8 @@ fn smoke_render_check_config_bench() {
     // Its route lines, on a zig-zag to a POI at (4, 0) visited at the fourth step: driven 4√2 for a
     // straight 4; headings +45°, −26.57° and +45° (the last step starts √2 < 2 m from the POI).
     let zigzag = dir.path().join("zigzag.json");
-    let frame = |t: f64, x: f64, y: f64, visited: bool| serde_json::json!({"time": t, "robots": [[x, y]], "targets": [0], "visited": [visited]});
+    let frame =
+        |t: f64, x: f64, y: f64, visited: bool| serde_json::json!({"time": t, "robots": [[x, y]], "targets": [0], "visited": [visited]});
     let frames: Vec<_> = [(0.0, 0.0), (1.0, 1.0), (2.0, 0.0), (3.0, 1.0), (4.0, 0.0)]
         .iter()
         .enumerate()
