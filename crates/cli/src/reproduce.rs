@@ -6,6 +6,7 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use anyhow::{Result, bail};
 use clap::Args;
@@ -206,13 +207,18 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     let total = (exps.len() * Method::ALL.len() + learned_rows) * a.scenarios.episodes;
     let bar = progress_bar(total as u64, a.quiet)?;
     let mut rows = Rows::default();
+    let mut spent = Vec::new();
     for exp in &exps {
+        let start = (Instant::now(), rows.episodes.len());
         for m in Method::ALL {
             rows.play(m.name(), exp, Player::Classical(m), &seeds, &pool, &bar)?;
         }
+        spent.push(Spent::since(format!("{} classical rows", Method::ALL.len()), exp, start, &rows));
         for s in shipped.iter().filter(|s| s.config == exp.sim.name) {
             if let Some(p) = &s.policy {
+                let start = (Instant::now(), rows.episodes.len());
                 rows.play(s.method.name(), exp, Player::Learned(p), &seeds, &pool, &bar)?;
+                spent.push(Spent::since(s.method.name().to_string(), exp, start, &rows));
             }
         }
     }
@@ -230,10 +236,49 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     write_atomic(&a.out.join("table1.svg"), hsam_render::bars::svg(&panels, size)?.as_bytes())?;
     names.extend(["table1.png", "table1.svg"]);
     eprintln!("wrote {}/{{{}}}", a.out.display(), names.join(", "));
+    eprint!("{}", where_the_time_went(&spent));
     if let Some(mib) = peak_rss_mib() {
         eprintln!("peak memory: {mib:.1} MiB");
     }
     Ok(())
+}
+
+/// Wall time and simulated robot-steps of some rows of one config.
+struct Spent {
+    rows: String,
+    config: String,
+    seconds: f64,
+    robot_steps: f64,
+}
+
+impl Spent {
+    /// The rows played since `start` (a time and the episode count then).
+    fn since(rows: String, exp: &Experiment, start: (Instant, usize), played: &Rows) -> Self {
+        let per_step = exp.sim.robots.count as f64 / exp.sim.time_step;
+        let robot_steps = played.episodes[start.1..].iter().map(|(_, _, e)| (e.time * per_step).round()).sum();
+        Spent { rows, config: exp.sim.name.clone(), seconds: start.0.elapsed().as_secs_f64(), robot_steps }
+    }
+}
+
+/// A few lines for stderr: where the wall time went, row by row (not in the
+/// report, so that a rerun's files stay identical).
+fn where_the_time_went(spent: &[Spent]) -> String {
+    let total: f64 = spent.iter().map(|s| s.seconds).sum();
+    let mut out = String::from("wall time per row (robot-steps simulated, per second):\n");
+    for s in spent {
+        let _ = writeln!(
+            out,
+            "  {:<24} {:<9} {:>7.1} s {:>5.1} %  {:>10} robot-steps  {:>8} /s",
+            s.rows,
+            s.config,
+            s.seconds,
+            100.0 * s.seconds / total.max(f64::MIN_POSITIVE),
+            thousands(s.robot_steps as u64),
+            thousands((s.robot_steps / s.seconds.max(f64::MIN_POSITIVE)).round() as u64)
+        );
+    }
+    let _ = writeln!(out, "  {:<34} {total:>7.1} s", "all");
+    out
 }
 
 #[cfg(test)]

@@ -920,6 +920,23 @@ fn smoke_reproduce_writes_table_and_figure_and_refuses_wrong_checkpoints() {
     assert!(report.starts_with("# hsam reproduce") && report.contains("### 5r10h20p: all metrics"));
     assert_eq!(&std::fs::read(out.join("table1.png")).unwrap()[1..4], b"PNG");
     assert!(std::fs::read_to_string(out.join("table1.svg")).unwrap().contains("the paper"));
+    // Where the wall time went, on stderr: the classical rows of each config and each learned row,
+    // with the robot-steps its episodes simulated (3r5h10p: 3 robots, 4 steps per second).
+    let timing: Vec<&str> =
+        err.lines().skip_while(|l| !l.starts_with("wall time per row")).skip(1).take_while(|l| l.starts_with("  ")).collect();
+    assert_eq!(timing.len(), 3 + shipped + 1, "{err}");
+    let episodes = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    let header: Vec<&str> = episodes.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let hyper = episodes
+        .lines()
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .find(|r| r[col("method")] == "hyper-samarl" && r[col("config")] == "3r5h10p");
+    if let Some(r) = hyper {
+        let steps = (r[col("time")].parse::<f64>().unwrap() * 4.0).round() as u64 * 3;
+        let line = timing.iter().find(|l| l.split_whitespace().take(2).eq(["hyper-samarl", "3r5h10p"])).unwrap();
+        assert!(line.replace(',', "").contains(&format!(" {steps} robot-steps")), "{steps}: {line}");
+    }
 
     // A checkpoint under another method's name, and one trained on other scenarios, are refused by name.
     let ckpts = dir.path().join("ckpts");
