@@ -426,7 +426,7 @@ fn time_training(
 
 /// GFLOP/s of a 1024 × 1024 fp32 matrix product on `device` at libtorch's
 /// current thread count: the best of 20 timed products after 3 warm-up ones.
-fn gemm_rate(device: tch::Device) -> f64 {
+pub(crate) fn gemm_rate(device: tch::Device) -> f64 {
     let n = 1024;
     let opts = (tch::Kind::Float, device);
     let (a, b) = (tch::Tensor::ones([n, n], opts), tch::Tensor::ones([n, n], opts));

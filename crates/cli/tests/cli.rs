@@ -925,6 +925,9 @@ fn smoke_reproduce_writes_table_and_figure_and_refuses_wrong_checkpoints() {
     let timing: Vec<&str> =
         err.lines().skip_while(|l| !l.starts_with("wall time per row")).skip(1).take_while(|l| l.starts_with("  ")).collect();
     assert_eq!(timing.len(), 3 + shipped + 1, "{err}");
+    // Learned rows count their matrix products (classical ones have none), and the FLOPs are summed.
+    assert_eq!(timing.iter().filter(|l| l.contains(" MFLOP per robot-step, ")).count(), shipped, "{err}");
+    assert_eq!(err.lines().any(|l| l.starts_with("learned rows: ") && l.contains(" TFLOP of matrix products")), shipped > 0, "{err}");
     let episodes = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
     let header: Vec<&str> = episodes.lines().next().unwrap().split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();

@@ -275,18 +275,19 @@ impl ActorCritic {
             Encoder::Hyper { st, diffusion, g_norm, k, scale } => {
                 let x_st = st.forward(batch, x);
                 laps.lap("encoder");
-                let (pos, valid) = batch.current_positions();
-                let hg = hypergraph::build(&pos, &valid, *k, *scale);
-                let out = diffusion.forward(&hg, &x_st);
-                laps.lap("diffusion");
                 // G* carries the diffused context, LayerNorm'd onto X_ST's scale; X_ST keeps
                 // each vertex's own features. Their mean keeps the heads' inputs at unit variance.
-                let both = if self.ablation == Some(Ablation::Hypergraph) {
-                    x_st * 0.5
+                // Ablated, the hypergraph is neither built nor diffused.
+                let (both, iterations) = if self.ablation == Some(Ablation::Hypergraph) {
+                    (x_st * 0.5, 0)
                 } else {
-                    (g_norm.forward(&out.g) * valid.unsqueeze(-1).to_kind(Kind::Float) + &x_st) * 0.5
+                    let (pos, valid) = batch.current_positions();
+                    let hg = hypergraph::build(&pos, &valid, *k, *scale);
+                    let out = diffusion.forward(&hg, &x_st);
+                    laps.lap("diffusion");
+                    ((g_norm.forward(&out.g) * valid.unsqueeze(-1).to_kind(Kind::Float) + &x_st) * 0.5, out.iterations)
                 };
-                Features { ego: both.select(1, 0), pois: both.narrow(1, r + m, p), iterations: out.iterations }
+                Features { ego: both.select(1, 0), pois: both.narrow(1, r + m, p), iterations }
             }
             Encoder::Mlp { mlp, poi_proj } => {
                 let f = Features { ego: mlp.forward(&mlp_input(batch, x)).tanh(), pois: counted_linear(poi_proj, &x.pois), iterations: 0 };
