@@ -2,12 +2,15 @@
 //! and what `hsam reproduce` shares with it: playing one row, the progress
 //! bar, row labels and the report files.
 
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
 use hsam_baselines::Method;
 use hsam_eval::{EpisodeMetrics, Split, Summary, report, scenario_seeds};
+use hsam_policy::profile::flops;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::files::{self, Experiment, peak_rss_mib, write_atomic};
@@ -160,11 +163,28 @@ pub enum Player<'a> {
     Learned(&'a hsam_train::LoadedPolicy),
 }
 
-/// A report's rows: one summary per (row key, config), and every episode.
+/// A report's rows: one summary per (row key, config), every episode, and
+/// what each row cost.
 #[derive(Default)]
 pub struct Rows {
     pub summaries: Vec<Summary>,
     pub episodes: Vec<(String, String, EpisodeMetrics)>,
+    spent: Vec<Spent>,
+}
+
+/// Wall time, simulated robot-steps and matrix-product FLOPs of one row.
+struct Spent {
+    key: String,
+    config: String,
+    seconds: f64,
+    robot_steps: f64,
+    flop: u64,
+}
+
+/// The matrix-product FLOPs counted so far on `pool`'s workers
+/// ([`flops`], enabled on each by [`Rows::play`]).
+fn flop_count(pool: &rayon::ThreadPool) -> u64 {
+    pool.broadcast(|_| flops::total()).iter().sum()
 }
 
 impl Rows {
@@ -179,13 +199,72 @@ impl Rows {
         bar: &ProgressBar,
     ) -> Result<()> {
         bar.set_prefix(format!("{key} {}", exp.sim.name));
+        pool.broadcast(|_| flops::enable());
+        let (start, flop_before) = (Instant::now(), flop_count(pool));
         let eps = match player {
             Player::Classical(m) => pool.install(|| hsam_eval::evaluate(&exp.sim, || m.build(&exp.baselines), seeds, &|| bar.inc(1)))?,
             Player::Learned(p) => hsam_train::evaluate_policy(p, &exp.sim, seeds, pool, &|| bar.inc(1))?,
         };
+        let per_second = exp.sim.robots.count as f64 / exp.sim.time_step;
+        self.spent.push(Spent {
+            key: key.to_string(),
+            config: exp.sim.name.clone(),
+            seconds: start.elapsed().as_secs_f64(),
+            robot_steps: eps.iter().map(|e| (e.time * per_second).round()).sum(),
+            flop: flop_count(pool) - flop_before,
+        });
         self.summaries.push(Summary::of(key, &exp.sim.name, &eps));
         self.episodes.extend(eps.into_iter().map(|e| (key.to_string(), exp.sim.name.clone(), e)));
         Ok(())
+    }
+
+    /// A few lines for stderr: each row's wall time, robot-steps and (learned
+    /// rows) matrix products, and how long the learned rows' products alone
+    /// would take at a 1024² fp32 GEMM's rate on `pool` (one libtorch thread
+    /// per worker, as they play). Not in the report files, so that a rerun's
+    /// files stay identical.
+    pub fn where_the_time_went(&self, pool: &rayon::ThreadPool) -> String {
+        let total: f64 = self.spent.iter().map(|s| s.seconds).sum();
+        let per_s = |x: f64, s: f64| x / s.max(f64::MIN_POSITIVE);
+        let mut out = String::from("wall time per row (robot-steps simulated; matrix products):\n");
+        for s in &self.spent {
+            let products = if s.flop > 0 {
+                format!(
+                    "  {:.1} MFLOP per robot-step, {:.1} GFLOP/s",
+                    1e-6 * per_s(s.flop as f64, s.robot_steps),
+                    1e-9 * per_s(s.flop as f64, s.seconds)
+                )
+            } else {
+                String::new()
+            };
+            let _ = writeln!(
+                out,
+                "  {:<24} {:<9} {:>7.1} s {:>5.1} %  {:>10} robot-steps, {:>8} /s{products}",
+                s.key,
+                s.config,
+                s.seconds,
+                100.0 * per_s(s.seconds, total),
+                thousands(s.robot_steps as u64),
+                thousands(per_s(s.robot_steps, s.seconds).round() as u64),
+            );
+        }
+        let _ = writeln!(out, "  {:<34} {total:>7.1} s", "all");
+        let flop: f64 = self.spent.iter().map(|s| s.flop as f64).sum();
+        if flop > 0.0 {
+            tch::set_num_threads(1);
+            let workers = pool.current_num_threads();
+            let roofline = crate::bench::gemm_rate(tch::Device::Cpu) * workers as f64;
+            let learned: f64 = self.spent.iter().filter(|s| s.flop > 0).map(|s| s.seconds).sum();
+            let _ = writeln!(
+                out,
+                "learned rows: {:.1} TFLOP of matrix products in {learned:.1} s ({:.1} GFLOP/s); at a 1024² fp32 GEMM's rate here \
+                 ({roofline:.1} GFLOP/s: one libtorch thread on each of {workers} workers) they alone would take {:.1} s",
+                1e-12 * flop,
+                1e-9 * per_s(flop, learned),
+                per_s(1e-9 * flop, roofline)
+            );
+        }
+        out
     }
 
     /// Writes `report.md` (`md` under a header naming the command), `results.csv`,
@@ -230,6 +309,19 @@ pub fn row_label(key: &str) -> String {
         _ => name.to_string(),
     };
     format!("{label}{marked}")
+}
+
+/// `1,003,520`.
+pub fn thousands(n: u64) -> String {
+    let digits = n.to_string();
+    let mut out = String::new();
+    for (i, ch) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i).is_multiple_of(3) {
+            out.push(',');
+        }
+        out.push(ch);
+    }
+    out
 }
 
 /// A worker pool of `threads` threads (all cores when `None`).
@@ -372,6 +464,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         let names = rows.write(dir, "hsam eval", &md)?;
         eprintln!("wrote {}/{{{}}}", dir.display(), names.join(", "));
     }
+    eprint!("{}", rows.where_the_time_went(&pool));
     if let Some(mib) = peak_rss_mib() {
         eprintln!("peak memory: {mib:.1} MiB");
     }

@@ -6,7 +6,6 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use anyhow::{Result, bail};
 use clap::Args;
@@ -14,11 +13,10 @@ use hsam_baselines::Method;
 use hsam_eval::report::Score;
 use hsam_eval::{Split, Summary, paper, report, scenario_seeds};
 use hsam_policy::LearnedMethod;
-use hsam_policy::profile::flops;
 use hsam_render::bars::{Bar, Panel};
 use hsam_train::LoadedPolicy;
 
-use crate::eval_cmd::{Player, Rows, Scenarios, pool, progress_bar, row_label};
+use crate::eval_cmd::{Player, Rows, Scenarios, pool, progress_bar, row_label, thousands};
 use crate::files::{self, Experiment, peak_rss_mib, write_atomic};
 use crate::settings::{differences, flat, settings};
 
@@ -78,19 +76,6 @@ fn load_shipped(dir: &Path, method: LearnedMethod, exp: &Experiment, origin: &st
         );
     }
     Ok(p)
-}
-
-/// `1,003,520`.
-fn thousands(n: u64) -> String {
-    let digits = n.to_string();
-    let mut out = String::new();
-    for (i, ch) in digits.chars().enumerate() {
-        if i > 0 && (digits.len() - i).is_multiple_of(3) {
-            out.push(',');
-        }
-        out.push(ch);
-    }
-    out
 }
 
 /// How a shipped policy was trained, in one line.
@@ -207,22 +192,14 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     let learned_rows = shipped.iter().filter(|s| s.policy.is_some()).count();
     let total = (exps.len() * Method::ALL.len() + learned_rows) * a.scenarios.episodes;
     let bar = progress_bar(total as u64, a.quiet)?;
-    // The matrix-product FLOPs of the learned rows, counted on the workers that play them.
-    pool.broadcast(|_| flops::enable());
-    let counter = Counter { pool: &pool };
     let mut rows = Rows::default();
-    let mut spent = Vec::new();
     for exp in &exps {
-        let start = counter.mark(&rows);
         for m in Method::ALL {
             rows.play(m.name(), exp, Player::Classical(m), &seeds, &pool, &bar)?;
         }
-        spent.push(counter.since(format!("{} classical rows", Method::ALL.len()), exp, start, &rows));
         for s in shipped.iter().filter(|s| s.config == exp.sim.name) {
             if let Some(p) = &s.policy {
-                let start = counter.mark(&rows);
                 rows.play(s.method.name(), exp, Player::Learned(p), &seeds, &pool, &bar)?;
-                spent.push(counter.since(s.method.name().to_string(), exp, start, &rows));
             }
         }
     }
@@ -240,92 +217,11 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     write_atomic(&a.out.join("table1.svg"), hsam_render::bars::svg(&panels, size)?.as_bytes())?;
     names.extend(["table1.png", "table1.svg"]);
     eprintln!("wrote {}/{{{}}}", a.out.display(), names.join(", "));
-    // The learned rows play with one libtorch thread per worker: the roofline is one thread's GEMM rate per worker.
-    tch::set_num_threads(1);
-    let roofline = crate::bench::gemm_rate(tch::Device::Cpu) * pool.current_num_threads() as f64;
-    eprint!("{}", where_the_time_went(&spent, roofline, pool.current_num_threads()));
+    eprint!("{}", rows.where_the_time_went(&pool));
     if let Some(mib) = peak_rss_mib() {
         eprintln!("peak memory: {mib:.1} MiB");
     }
     Ok(())
-}
-
-/// Wall time, simulated robot-steps and matrix-product FLOPs of some rows of one config.
-struct Spent {
-    rows: String,
-    config: String,
-    seconds: f64,
-    robot_steps: f64,
-    flop: u64,
-}
-
-/// Reads the FLOP counts of a pool's workers ([`flops`], enabled on each).
-struct Counter<'a> {
-    pool: &'a rayon::ThreadPool,
-}
-
-impl Counter<'_> {
-    fn flop(&self) -> u64 {
-        self.pool.broadcast(|_| flops::total()).iter().sum()
-    }
-
-    /// Now: the time, the episodes played so far and the FLOPs counted so far.
-    fn mark(&self, played: &Rows) -> (Instant, usize, u64) {
-        (Instant::now(), played.episodes.len(), self.flop())
-    }
-
-    /// The rows played since `start` ([`Counter::mark`]).
-    fn since(&self, rows: String, exp: &Experiment, start: (Instant, usize, u64), played: &Rows) -> Spent {
-        let per_second = exp.sim.robots.count as f64 / exp.sim.time_step;
-        let robot_steps = played.episodes[start.1..].iter().map(|(_, _, e)| (e.time * per_second).round()).sum();
-        let seconds = start.0.elapsed().as_secs_f64();
-        Spent { rows, config: exp.sim.name.clone(), seconds, robot_steps, flop: self.flop() - start.2 }
-    }
-}
-
-/// A few lines for stderr: where the wall time went, row by row, and how
-/// long the learned rows' matrix products alone would take at `roofline`
-/// GFLOP/s (not in the report, so that a rerun's files stay identical).
-fn where_the_time_went(spent: &[Spent], roofline: f64, workers: usize) -> String {
-    let total: f64 = spent.iter().map(|s| s.seconds).sum();
-    let per_s = |x: f64, s: f64| x / s.max(f64::MIN_POSITIVE);
-    let mut out = String::from("wall time per row (robot-steps simulated; matrix products):\n");
-    for s in spent {
-        let products = if s.flop > 0 {
-            format!(
-                "{:>7.1} MFLOP per robot-step, {:>5.1} GFLOP/s",
-                1e-6 * per_s(s.flop as f64, s.robot_steps),
-                1e-9 * per_s(s.flop as f64, s.seconds)
-            )
-        } else {
-            String::new()
-        };
-        let _ = writeln!(
-            out,
-            "  {:<24} {:<9} {:>7.1} s {:>5.1} %  {:>10} robot-steps, {:>8} /s  {products}",
-            s.rows,
-            s.config,
-            s.seconds,
-            100.0 * per_s(s.seconds, total),
-            thousands(s.robot_steps as u64),
-            thousands(per_s(s.robot_steps, s.seconds).round() as u64),
-        );
-    }
-    let _ = writeln!(out, "  {:<34} {total:>7.1} s", "all");
-    let flop: f64 = spent.iter().map(|s| s.flop as f64).sum();
-    if flop > 0.0 {
-        let learned: f64 = spent.iter().filter(|s| s.flop > 0).map(|s| s.seconds).sum();
-        let _ = writeln!(
-            out,
-            "learned rows: {:.1} TFLOP of matrix products in {learned:.1} s ({:.1} GFLOP/s); at a 1024² fp32 GEMM's rate here \
-             ({:.1} GFLOP/s: one libtorch thread on each of {workers} workers) they alone would take {:.1} s",
-            1e-12 * flop,
-            1e-9 * per_s(flop, learned),
-            roofline,
-            per_s(1e-9 * flop, roofline)
-        );
-    }
-    out
 }
 
 #[cfg(test)]

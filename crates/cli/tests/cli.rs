@@ -448,6 +448,10 @@ fn smoke_train_resume_eval_render_plot() {
     let (stdout, err) = text(&o);
     assert!(o.status.success(), "{err}");
     assert!(stdout.contains("| Hyper-SAMARL |") && stdout.contains("| Greedy-ORCA |"), "{stdout}");
+    // On stderr, each row's cost: matrix products for the learned row only.
+    let cost = |row: &str| err.lines().find(|l| l.split_whitespace().next() == Some(row)).unwrap_or_else(|| panic!("no {row} line: {err}"));
+    assert!(cost("hyper-samarl").contains(" MFLOP per robot-step") && !cost("greedy-orca").contains("MFLOP"), "{err}");
+    assert!(err.contains("learned rows: ") && err.contains("GEMM"), "{err}");
 
     // A policy exported for shipping: weights only, evaluated like the run, not resumable.
     let shipped = dir.path().join("shipped");
@@ -920,11 +924,11 @@ fn smoke_reproduce_writes_table_and_figure_and_refuses_wrong_checkpoints() {
     assert!(report.starts_with("# hsam reproduce") && report.contains("### 5r10h20p: all metrics"));
     assert_eq!(&std::fs::read(out.join("table1.png")).unwrap()[1..4], b"PNG");
     assert!(std::fs::read_to_string(out.join("table1.svg")).unwrap().contains("the paper"));
-    // Where the wall time went, on stderr: the classical rows of each config and each learned row,
-    // with the robot-steps its episodes simulated (3r5h10p: 3 robots, 4 steps per second).
+    // Where the wall time went, on stderr: every row of every config and a total, with the
+    // robot-steps its episodes simulated (3r5h10p: 3 robots, 4 steps per second).
     let timing: Vec<&str> =
         err.lines().skip_while(|l| !l.starts_with("wall time per row")).skip(1).take_while(|l| l.starts_with("  ")).collect();
-    assert_eq!(timing.len(), 3 + shipped + 1, "{err}");
+    assert_eq!(timing.len(), 3 * hsam_baselines::Method::ALL.len() + shipped + 1, "{err}");
     // Learned rows count their matrix products (classical ones have none), and the FLOPs are summed.
     assert_eq!(timing.iter().filter(|l| l.contains(" MFLOP per robot-step, ")).count(), shipped, "{err}");
     assert_eq!(err.lines().any(|l| l.starts_with("learned rows: ") && l.contains(" TFLOP of matrix products")), shipped > 0, "{err}");
