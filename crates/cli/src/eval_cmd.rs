@@ -182,7 +182,7 @@ struct Spent {
 }
 
 /// The matrix-product FLOPs counted so far on `pool`'s workers
-/// ([`flops`], enabled on each by [`Rows::play`]).
+/// ([`flops`], enabled on each when [`pool`] starts it).
 fn flop_count(pool: &rayon::ThreadPool) -> u64 {
     pool.broadcast(|_| flops::total()).iter().sum()
 }
@@ -199,7 +199,6 @@ impl Rows {
         bar: &ProgressBar,
     ) -> Result<()> {
         bar.set_prefix(format!("{key} {}", exp.sim.name));
-        pool.broadcast(|_| flops::enable());
         let (start, flop_before) = (Instant::now(), flop_count(pool));
         let eps = match player {
             Player::Classical(m) => pool.install(|| hsam_eval::evaluate(&exp.sim, || m.build(&exp.baselines), seeds, &|| bar.inc(1)))?,
@@ -251,7 +250,7 @@ impl Rows {
         let _ = writeln!(out, "  {:<34} {total:>7.1} s", "all");
         let flop: f64 = self.spent.iter().map(|s| s.flop as f64).sum();
         if flop > 0.0 {
-            tch::set_num_threads(1);
+            // A learned row ran, so `evaluate_policy` has set libtorch to one thread, as each worker played.
             let workers = pool.current_num_threads();
             let roofline = crate::bench::gemm_rate(tch::Device::Cpu) * workers as f64;
             let learned: f64 = self.spent.iter().filter(|s| s.flop > 0).map(|s| s.seconds).sum();
@@ -324,9 +323,14 @@ pub fn thousands(n: u64) -> String {
     out
 }
 
-/// A worker pool of `threads` threads (all cores when `None`).
+/// A worker pool of `threads` threads (all cores when `None`), each
+/// counting its matrix-product FLOPs ([`flops`], read by [`Rows`]).
 pub fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
-    rayon::ThreadPoolBuilder::new().num_threads(threads.unwrap_or(0)).build().context("cannot start worker threads")
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.unwrap_or(0))
+        .start_handler(|_| flops::enable())
+        .build()
+        .context("cannot start worker threads")
 }
 
 /// The index of the checkpoint whose as-trained row (key `keys[i]`) has
