@@ -23,14 +23,21 @@ const CLEAR: f64 = 3.0;
 
 /// Sums over free-space robot-steps of the commanded velocity: its norm,
 /// its component towards the target after clipping to v_pref, the angle to
-/// the target, and how often a component is at its bound (|v_x| or |v_y| ≥ 0.99 v_pref).
+/// the target (unsigned and signed, counter-clockwise +), and how often a
+/// component is at its bound (≥ 0.99 v_pref) in world axes and in target axes
+/// (along and across the direction to the target: where a target-axes
+/// policy's square mean saturates).
 #[derive(Default)]
 struct Free {
     steps: usize,
     norm: f64,
     progress: f64,
     angle: f64,
+    signed_angle: f64,
     saturated: usize,
+    saturated_target_axes: usize,
+    along: f64,
+    across: f64,
 }
 
 impl Free {
@@ -51,20 +58,30 @@ impl Free {
             self.steps += 1;
             self.norm += v.length();
             self.progress += v.clamp_length_max(v_pref).dot(to);
-            self.angle += if v == DVec2::ZERO { 180.0 } else { v.angle_to(to).abs().to_degrees() };
+            let signed = if v == DVec2::ZERO { 0.0 } else { to.angle_to(v).to_degrees() };
+            self.angle += if v == DVec2::ZERO { 180.0 } else { signed.abs() };
+            self.signed_angle += signed;
             self.saturated += usize::from(v.x.abs().max(v.y.abs()) >= 0.99 * v_pref);
+            let (along, across) = (v.dot(to), to.perp_dot(v));
+            self.along += along;
+            self.across += across;
+            self.saturated_target_axes += usize::from(along.abs().max(across.abs()) >= 0.99 * v_pref);
         }
     }
 
     fn line(&self, who: &str) -> String {
         let n = self.steps.max(1) as f64;
         format!(
-            "{who}: {} free robot-steps; commanded |v| {:.3} m/s, progress after clipping {:.3} m/s, angle to target {:.1} deg, a component at its bound on {:.1} %",
+            "{who}: {} free robot-steps; commanded |v| {:.3} m/s, progress after clipping {:.3} m/s, angle to target {:.1} deg (signed, counter-clockwise +: {:+.1}), a component at its bound on {:.1} % (world axes), {:.1} % (target axes); mean commanded velocity in target axes ({:.3}, {:+.3}) m/s (along, across: counter-clockwise +)",
             self.steps,
             self.norm / n,
             self.progress / n,
             self.angle / n,
-            100.0 * self.saturated as f64 / n
+            self.signed_angle / n,
+            100.0 * self.saturated as f64 / n,
+            100.0 * self.saturated_target_axes as f64 / n,
+            self.along / n,
+            self.across / n
         )
     }
 }
