@@ -173,6 +173,11 @@ pub struct LogRow {
     pub diffusion_iterations: Option<f64>,
     #[serde(default)]
     pub diffusion_iterations_max: Option<u64>,
+    /// `[train.guide]`'s weight and term (empty without a guide).
+    #[serde(default)]
+    pub guide_weight: Option<f64>,
+    #[serde(default)]
+    pub guide_loss: Option<f64>,
 }
 
 impl LogRow {
@@ -208,6 +213,8 @@ impl LogRow {
             update_s: s.update_s,
             diffusion_iterations: s.diffusion_iterations.mean(),
             diffusion_iterations_max: s.diffusion_iterations.mean().map(|_| s.diffusion_iterations.max),
+            guide_weight: s.guide_weight,
+            guide_loss: s.guide_loss,
         }
     }
 }

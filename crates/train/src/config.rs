@@ -112,6 +112,44 @@ pub struct TrainConfig {
     /// paper's method, the local head's velocity goes to the env as it is.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub shield: Option<OrcaPlannerConfig>,
+    /// A demonstrator's velocities kept in the PPO loss (`[train.guide]`,
+    /// ours, not in the paper): the decaying behaviour-cloning term of DAPG
+    /// (Rajeswaran et al., 2018) on the local level. Absent: the paper's loss.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guide: Option<GuideConfig>,
+}
+
+/// `[train.guide]`: at iteration k (from 1) the loss adds
+/// `weight · decay^(k−1)` times the mean squared distance, in units of
+/// v_pref², between the local head's mean velocity and ORCA's velocity at
+/// the same state towards the robot's current target (Greedy-ORCA's local
+/// planner, `orca`). RL alone gives the heading a weak signal (½ · progress
+/// per step, a few per cent of the reward between 0° and 15°:
+/// results/squash/README.md), and the learned policies drive up to 22° off
+/// their targets in free space (results/identity/README.md); the
+/// demonstrator's velocity is a direct signal, which `decay` hands back to RL.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GuideConfig {
+    /// The term's weight at the first iteration.
+    pub weight: f64,
+    /// The weight's factor per iteration, in (0, 1]; 1 keeps it constant.
+    #[serde(default = "d_decay")]
+    pub decay: f64,
+    /// The demonstrating planner.
+    #[serde(default)]
+    pub orca: OrcaPlannerConfig,
+}
+
+fn d_decay() -> f64 {
+    1.0
+}
+
+impl GuideConfig {
+    /// The term's weight at iteration `k` (from 1).
+    pub fn weight_at(&self, k: u64) -> f64 {
+        self.weight * self.decay.powf(k.saturating_sub(1) as f64)
+    }
 }
 
 fn d_total() -> u64 {
@@ -198,6 +236,7 @@ impl Default for TrainConfig {
             threads: d_threads(),
             imitation: ImitationConfig::default(),
             shield: None,
+            guide: None,
         }
     }
 }
@@ -302,6 +341,17 @@ impl TrainConfig {
         }
         if let Some(Err((f, expected, v))) = self.shield.as_ref().map(OrcaPlannerConfig::check) {
             return e(&format!("shield.{f}"), expected, &v);
+        }
+        if let Some(g) = &self.guide {
+            if !(g.weight.is_finite() && g.weight > 0.0) {
+                return e("guide.weight", "a finite number > 0", &g.weight);
+            }
+            if !(g.decay > 0.0 && g.decay <= 1.0) {
+                return e("guide.decay", "a number in (0, 1]", &g.decay);
+            }
+            if let Err((f, expected, v)) = g.orca.check() {
+                return e(&format!("guide.orca.{f}"), expected, &v);
+            }
         }
         Ok(())
     }

@@ -15,7 +15,7 @@ mod update;
 pub mod value_norm;
 pub mod workload;
 
-pub use config::{TrainConfig, TrainConfigError};
+pub use config::{GuideConfig, TrainConfig, TrainConfigError};
 pub use controller::{ActionMode, EVAL_CHUNK, EVAL_WIDTH, LearnedController, Local, evaluate_policy};
 pub use imitate::{Demos, ImitationConfig, ImitationReport};
 pub use trainer::{

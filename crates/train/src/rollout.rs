@@ -27,6 +27,9 @@ pub(crate) struct LocalSample {
     pub(crate) value: f32,
     pub(crate) reward: f32,
     pub(crate) end: End,
+    /// `[train.guide]`'s demonstrated velocity (m/s, world axes) at this
+    /// state; zeros without a guide.
+    pub(crate) demo: [f32; 2],
 }
 
 /// One macro-action, from decision to the next decision (or episode end).
@@ -262,10 +265,22 @@ impl Trainer {
                         value: v_local[k],
                         reward: 0.0,
                         end: End::Continue,
+                        demo: [0.0; 2],
                     });
                 }
                 actions.push(action);
                 step_samples.push(step_obs);
+            }
+            // The guide, if any: ORCA's velocity towards each robot's target
+            // (the one just decided, else its current one), for the loss.
+            if let Some(guide) = &mut self.guide {
+                let mut demo = vec![DVec2::ZERO; n];
+                for ((slot, action), samples) in self.slots.iter().zip(&actions).zip(&mut step_samples) {
+                    guide.plan(&slot.env, &action.targets, &mut demo);
+                    for (s, v) in samples.iter_mut().zip(&demo) {
+                        s.demo = [v.x as f32, v.y as f32];
+                    }
+                }
             }
             // The shield, if any: the env moves each robot at ORCA's velocity
             // nearest to the sampled one (the samples keep the sampled one).
@@ -344,7 +359,7 @@ mod tests {
     use hsam_sim::SimConfig;
 
     use super::*;
-    use crate::config::TrainConfig;
+    use crate::config::{GuideConfig, TrainConfig};
 
     /// Three robots starting 1.4 m apart among two pedestrians.
     fn crowded() -> SimConfig {
@@ -399,5 +414,87 @@ mod tests {
             }
         }
         assert!(compared > 100 && changed > 10, "{compared} env-steps compared, {changed} changed by the shield");
+    }
+
+    /// A Hyper-SAMARL trainer on `crowded()` with `guide` (learning rate 5e-3 so that a few
+    /// iterations move the mean measurably).
+    fn guided(guide: Option<GuideConfig>, num_steps: usize) -> Trainer {
+        let policy = PolicyConfig { d_model: 16, heads: 2, ffn: 32, hidden: 32, ..PolicyConfig::default() };
+        let train =
+            TrainConfig { num_envs: 4, num_steps, threads: 1, learning_rate: 5e-3, num_minibatches: 2, guide, ..TrainConfig::default() };
+        Trainer::new(crowded(), policy, train, LearnedMethod::HyperSamarl, 5, Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn a_guide_labels_every_sample_with_orcas_velocity_towards_the_robots_target() {
+        let orca = OrcaPlannerConfig::default();
+        let mut t = guided(Some(GuideConfig { weight: 1.0, decay: 1.0, orca: orca.clone() }), 1);
+        let mut planner = OrcaPlanner::new(orca);
+        let (mut compared, mut moving) = (0, 0);
+        for step in 0..40 {
+            let before: Vec<Env> = t.slots.iter().map(|s| s.env.clone()).collect();
+            t.rollout().unwrap();
+            for (e, (slot, env)) in t.slots.iter().zip(&before).enumerate() {
+                let n = env.robots().len();
+                // Where the episode ended, the slot holds a fresh one and the step's decisions
+                // are the last completed macro-actions; otherwise the open ones.
+                let ended = slot.env.step_count() != env.step_count() + 1;
+                let mut targets = vec![None; n];
+                for (i, target) in targets.iter_mut().enumerate() {
+                    if env.robots()[i].needs_decision {
+                        let decided = if ended { slot.macros[i].last() } else { slot.open[i].as_ref().map(|o| &o.sample) };
+                        *target = decided.map(|m| m.action as usize);
+                    }
+                }
+                let mut demo = vec![DVec2::ZERO; n];
+                planner.plan(env, &targets, &mut demo);
+                for (i, d) in demo.iter().enumerate() {
+                    let s = slot.local[i].last().unwrap();
+                    assert_eq!(s.demo, [d.x as f32, d.y as f32], "step {step}, env {e}, robot {i}");
+                    compared += 1;
+                    moving += usize::from(d.length() > 0.5);
+                }
+            }
+        }
+        assert!(compared > 300 && moving > 200, "{compared} samples compared, {moving} with a demonstrated speed over 0.5 m/s");
+    }
+
+    /// Mean squared distance (v_pref² units) between the deterministic local mean and ORCA's
+    /// velocity towards each robot's current target, over the trainer's envs as they stand.
+    fn distance_to_orca(t: &Trainer) -> f64 {
+        let mut planner = OrcaPlanner::new(OrcaPlannerConfig::default());
+        let (mut sum, mut count) = (0.0, 0);
+        for slot in &t.slots {
+            let obs = observations(&slot.env, &t.layout);
+            let out = tch::no_grad(|| t.net.actor(&hsam_policy::ObsBatch::new(&obs.iter().collect::<Vec<_>>(), &t.layout, Device::Cpu)));
+            let mean = Trainer::to_vec(&out.local_mean).unwrap();
+            let n = slot.env.robots().len();
+            let mut demo = vec![DVec2::ZERO; n];
+            planner.plan(&slot.env, &vec![None; n], &mut demo);
+            for (i, d) in demo.iter().enumerate() {
+                sum += (DVec2::new(f64::from(mean[2 * i]), f64::from(mean[2 * i + 1])) - *d).length_squared();
+                count += 1;
+            }
+        }
+        sum / count as f64
+    }
+
+    #[test]
+    fn the_guide_term_pulls_the_local_mean_to_the_demonstrated_velocity() {
+        let guide = GuideConfig { weight: 10.0, decay: 1.0, orca: OrcaPlannerConfig::default() };
+        let (mut with, mut without) = (guided(Some(guide), 32), guided(None, 32));
+        // (At the start no robot has a target yet: ORCA's velocity and the fresh network's mean are both ≈ 0.)
+        let start = distance_to_orca(&with);
+        assert_eq!(start, distance_to_orca(&without), "the same seed starts from the same network");
+        let mut terms = Vec::new();
+        for _ in 0..4 {
+            let s = with.iterate().unwrap();
+            assert_eq!(s.guide_weight, Some(10.0));
+            terms.push(s.guide_loss.unwrap());
+            assert_eq!(without.iterate().unwrap().guide_loss, None);
+        }
+        let (a, b) = (distance_to_orca(&with), distance_to_orca(&without));
+        assert!(terms[3] < 0.7 * terms[0], "the term over iterations: {terms:?}");
+        assert!(a < 0.5 * b, "distance to ORCA after 4 iterations: guided {a:.3}, unguided {b:.3} (both from {start:.3})");
     }
 }

@@ -129,6 +129,13 @@ pub struct IterationStats {
     /// K_max); zero calls for MLP-SAMARL, which has no diffusion.
     #[serde(default)]
     pub diffusion_iterations: DiffusionIterations,
+    /// `[train.guide]`'s weight this iteration and its term (mean squared
+    /// distance to the demonstrated velocity, v_pref² units, averaged over
+    /// minibatches); `None` without a guide.
+    #[serde(default)]
+    pub guide_weight: Option<f64>,
+    #[serde(default)]
+    pub guide_loss: Option<f64>,
 }
 
 /// Iterations of the diffusion over a rollout's inference calls.
@@ -213,6 +220,8 @@ pub struct Trainer {
     pub laps: Laps,
     /// The ORCA safety layer of `[train.shield]`, if any.
     pub(crate) shield: Option<OrcaPlanner>,
+    /// The demonstrating planner of `[train.guide]`, if any.
+    pub(crate) guide: Option<OrcaPlanner>,
 }
 
 impl Trainer {
@@ -238,6 +247,7 @@ impl Trainer {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(7);
         let shield = train.shield.clone().map(OrcaPlanner::new);
+        let guide = train.guide.as_ref().map(|g| OrcaPlanner::new(g.orca.clone()));
         let mut t = Self {
             sim,
             rollout_sim,
@@ -262,6 +272,7 @@ impl Trainer {
             imitation: None,
             laps: Laps::default(),
             shield,
+            guide,
         };
         t.reset_envs()?;
         Ok(t)
@@ -298,7 +309,7 @@ impl Trainer {
         let batch = self.advantages()?;
         // 4. PPO update (update.rs).
         let (update_start, flop_start) = (Instant::now(), hsam_policy::profile::flops::total());
-        let (local, macro_level) = self.update(&batch)?;
+        let (local, macro_level, guide_loss) = self.update(&batch)?;
         let update_s = update_start.elapsed().as_secs_f64();
         let update_flop = hsam_policy::profile::flops::total() - flop_start;
         let local_std = tch::no_grad(|| self.net.actor_log_std().exp().mean(Kind::Float).double_value(&[]));
@@ -323,7 +334,14 @@ impl Trainer {
             update_s,
             update_flop,
             diffusion_iterations,
+            guide_weight: self.guide_weight(),
+            guide_loss,
         })
+    }
+
+    /// `[train.guide]`'s weight at this iteration, if there is a guide.
+    pub(crate) fn guide_weight(&self) -> Option<f64> {
+        self.train.guide.as_ref().map(|g| g.weight_at(self.iteration))
     }
 
     /// The non-tensor state (for checkpoints).

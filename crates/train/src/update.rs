@@ -2,8 +2,8 @@
 //! return unless `bootstrap_time_limit`), value normalisation, advantage
 //! normalisation over active agents; then `update_epochs` PPO epochs over
 //! shuffled minibatches: clipped surrogate + entropy bonus + clipped Huber
-//! value loss, both levels, one Adam step per minibatch with global-norm
-//! clipping.
+//! value loss, both levels (+ `[train.guide]`'s term on the local mean, when
+//! configured), one Adam step per minibatch with global-norm clipping.
 
 use hsam_policy::model::{categorical_log_prob_entropy, gaussian_log_prob_entropy};
 use hsam_policy::{Laps, PACK_MIN_ROWS};
@@ -94,12 +94,14 @@ impl Trainer {
         Ok(Batch { local, local_adv, local_target, macros, macro_adv, macro_target, ev_local, ev_macro, ev_macro_by_local })
     }
 
-    /// The PPO epochs; returns the mean diagnostics of the local and macro level.
-    pub(crate) fn update(&mut self, batch: &Batch) -> Result<(LevelStats, LevelStats), TrainError> {
+    /// The PPO epochs; returns the mean diagnostics of the local and macro
+    /// level, and of `[train.guide]`'s term if there is one.
+    pub(crate) fn update(&mut self, batch: &Batch) -> Result<(LevelStats, LevelStats, Option<f64>), TrainError> {
         let Batch { local, local_adv, local_target, macros, macro_adv, macro_target, ev_local, ev_macro, .. } = batch;
         let mb = self.train.num_minibatches;
         let (mut local_stats, mut macro_stats, mut updates, mut macro_updates) =
             (LevelStats::default(), LevelStats::default(), 0usize, 0usize);
+        let mut guide_sum: Option<f64> = None;
         let mut local_idx: Vec<usize> = (0..local.len()).collect();
         let mut macro_idx: Vec<usize> = (0..macros.len()).collect();
         let mut laps = std::mem::take(&mut self.laps);
@@ -113,7 +115,7 @@ impl Trainer {
                     continue;
                 }
                 laps.start();
-                let (loss, ls, ms) =
+                let (loss, ls, ms, guide) =
                     self.minibatch_loss(local, li, local_adv, local_target, macros, mi, macro_adv, macro_target, &mut laps)?;
                 let value = loss.double_value(&[]);
                 if !value.is_finite() {
@@ -126,6 +128,9 @@ impl Trainer {
                 laps.lap("optimizer");
                 local_stats.add(&ls);
                 updates += 1;
+                if let Some(g) = guide {
+                    *guide_sum.get_or_insert(0.0) += g;
+                }
                 if let Some(ms) = ms {
                     macro_stats.add(&ms);
                     macro_updates += 1;
@@ -136,6 +141,7 @@ impl Trainer {
         Ok((
             LevelStats { explained_variance: *ev_local, ..local_stats.scaled(1.0 / updates.max(1) as f64) },
             LevelStats { explained_variance: *ev_macro, ..macro_stats.scaled(1.0 / macro_updates.max(1) as f64) },
+            guide_sum.map(|g| g / updates.max(1) as f64),
         ))
     }
 
@@ -151,7 +157,7 @@ impl Trainer {
         macro_adv: &[f32],
         macro_target: &[f32],
         laps: &mut Laps,
-    ) -> Result<(Tensor, LevelStats, Option<LevelStats>), TrainError> {
+    ) -> Result<(Tensor, LevelStats, Option<LevelStats>, Option<f64>), TrainError> {
         let t = &self.train;
         let dev = self.device;
         let floats = |v: Vec<f32>| Tensor::from_slice(&v).to_device(dev);
@@ -173,6 +179,17 @@ impl Trainer {
         let ent_local = entropy.mean(Kind::Float);
         let mut loss = &pg_local - &ent_local * t.local_ent_coef.unwrap_or(t.ent_coef) + &vl_local * t.vf_coef;
         let local_stats = LevelStats::of_losses(&pg_local, &vl_local, &ent_local, kl, cf);
+        // `[train.guide]`: the local mean's squared distance to the demonstrated velocity (v_pref² units).
+        let guide_loss = match self.guide_weight() {
+            Some(w) => {
+                let demo = Tensor::from_slice(&li.iter().flat_map(|&i| local[i].demo).collect::<Vec<f32>>()).view([-1, 2]).to_device(dev);
+                let v_pref = self.sim.robots.v_pref;
+                let term = (&out.local_mean - demo).square().sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float) / (v_pref * v_pref);
+                loss += &term * w;
+                Some(term.double_value(&[]))
+            }
+            None => None,
+        };
         let mut macro_stats = None;
 
         // Macro level (semi-MDP transitions), when allocation is learned.
@@ -191,7 +208,7 @@ impl Trainer {
             macro_stats = Some(LevelStats::of_losses(&pg_macro, &vl_macro, &ent_macro, kl, cf));
         }
         laps.lap("critics and losses");
-        Ok((loss, local_stats, macro_stats))
+        Ok((loss, local_stats, macro_stats, guide_loss))
     }
 }
 

@@ -471,3 +471,44 @@ fn a_training_start_ring_moves_the_rollout_episodes_only() {
     let Err(e) = make(Some(100.0)) else { panic!("a 100 m ring in a 10 m world was accepted") };
     assert!(e.to_string().contains("train.start_ring_radius"), "{e}");
 }
+
+/// `[train.guide]` from an experiment file: its weight falls by `decay` per iteration, a run
+/// with it resumes exactly (the weight follows from the iteration, the planner keeps no state),
+/// its checkpoint names it (and one without a guide does not), and bad values name the field.
+#[test]
+fn a_guided_run_decays_its_weight_resumes_exactly_and_is_validated() {
+    let guide: hsam_train::GuideConfig = toml::from_str("weight = 2.0\ndecay = 0.5").unwrap();
+    assert_eq!((guide.weight_at(1), guide.weight_at(3)), (2.0, 0.5));
+    assert_eq!(guide.orca, hsam_baselines::planner::OrcaPlannerConfig::default());
+    let (p, t) = small();
+    let train = TrainConfig { guide: Some(guide.clone()), ..t.clone() };
+    let mut a = Trainer::new(sim(3), p.clone(), train, LearnedMethod::HyperSamarl, 5, Device::Cpu).unwrap();
+    let first = a.iterate().unwrap();
+    let after_first = weights(&a);
+    assert_eq!(first.guide_weight, Some(2.0));
+    assert!(first.guide_loss.is_some_and(|l| l.is_finite() && l > 0.0), "{:?}", first.guide_loss);
+    let json = serde_json::to_string(&a.checkpoint_meta()).unwrap();
+    assert!(json.contains("\"guide\""), "{json}");
+    let saved: Vec<(String, Tensor)> = a.tensors().into_iter().map(|(n, t)| (n, t.copy())).collect();
+    let next_a: Vec<String> = (0..2).map(|_| stats_without_timing(a.iterate().unwrap())).collect();
+    assert!(next_a[1].contains("guide_weight: Some(0.5)"), "{}", next_a[1]);
+    let mut b = Trainer::resume(&serde_json::from_str(&json).unwrap(), &saved, Device::Cpu).unwrap();
+    let next_b: Vec<String> = (0..2).map(|_| stats_without_timing(b.iterate().unwrap())).collect();
+    assert_eq!(next_a, next_b);
+    assert_eq!(weights(&a), weights(&b));
+    // Without a guide: the same seed's first update moves the network elsewhere, and the checkpoint has no guide.
+    let mut plain = Trainer::new(sim(3), p, t, LearnedMethod::HyperSamarl, 5, Device::Cpu).unwrap();
+    let s = plain.iterate().unwrap();
+    assert_eq!((s.guide_weight, s.guide_loss), (None, None));
+    assert_ne!(weights(&plain), after_first);
+    assert!(!serde_json::to_string(&plain.checkpoint_meta()).unwrap().contains("\"guide\""));
+    for (bad, field) in [
+        (hsam_train::GuideConfig { weight: 0.0, ..guide.clone() }, "guide.weight"),
+        (hsam_train::GuideConfig { decay: 1.5, ..guide.clone() }, "guide.decay"),
+        (hsam_train::GuideConfig { weight: f64::NAN, ..guide.clone() }, "guide.weight"),
+    ] {
+        let err = TrainConfig { guide: Some(bad), ..TrainConfig::default() }.validate().unwrap_err();
+        assert_eq!(err.field, field, "{err}");
+    }
+    assert!(toml::from_str::<hsam_train::GuideConfig>("decay = 0.5").is_err(), "the weight has no default");
+}
