@@ -395,6 +395,8 @@ pub enum Metric {
     ExplainedVariance,
     MacroExplainedVariance,
     LocalStd,
+    /// `[train.guide]`'s term (runs without a guide have no points).
+    GuideLoss,
     Sps,
 }
 
@@ -415,6 +417,7 @@ impl Metric {
             Metric::ExplainedVariance => Some(r.explained_variance.max(EV_FLOOR)),
             Metric::MacroExplainedVariance => r.macro_explained_variance.map(|v| v.max(EV_FLOOR)),
             Metric::LocalStd => r.local_std,
+            Metric::GuideLoss => r.guide_loss,
             Metric::Sps => Some(r.sps),
         }
     }
@@ -428,6 +431,7 @@ impl Metric {
             Metric::ExplainedVariance => "explained variance (local critic; below −1 drawn at −1)",
             Metric::MacroExplainedVariance => "explained variance (macro critic; below −1 drawn at −1)",
             Metric::LocalStd => "local-action std (m/s)",
+            Metric::GuideLoss => "guide term: |mean − ORCA velocity|² / v_pref²",
             Metric::Sps => "env steps / s",
         }
     }
