@@ -147,8 +147,9 @@ pub enum PoiTokens {
     /// at the current frame only, and go through temporal and cross-modal
     /// attention as one-frame sequences. With a one-frame history this is
     /// the paper's encoder exactly; with H frames it runs 42 instead of 72
-    /// tokens at 3r5h10p, and it is a different model (with the one-step
-    /// gradient it learned worse at equal steps: see BENCHMARKS.md).
+    /// tokens at 3r5h10p, and it is a different model: at equal env steps it
+    /// learned about one AS / SS point worse over three seeds on the shipped
+    /// 3r5h10p recipe (BENCHMARKS.md), so it is not the default.
     Static,
     /// The paper as written: POI tokens repeated over every history frame,
     /// through spatial, temporal and cross-modal attention like any entity.
